@@ -1,0 +1,146 @@
+"""World joint positions <-> MoGlow features (root-local pose + root control), and augmentation.
+
+Conventions (used everywhere in the package; see also docs/ARCHITECTURE.md):
+
+* Units: centimetres; time in frames of the data's fps (20 by default).
+* World axes: y up, x/z on the ground (BVH files are converted to this on reading).
+* Root: the hips projected onto the ground (y = 0).  Facing angle ``theta``: the heading of
+  the body about +y, from the hips and shoulders (smoothed).  ``theta = 0`` faces world +z.
+* Root frame: axes (x, y, z) = (character's left, up, forward), right-handed.  A local
+  vector v maps to world as ``R(theta) v`` with
+  ``x_w = cos(theta) x + sin(theta) z``, ``z_w = -sin(theta) x + cos(theta) z``
+  (a rotation by ``theta`` about +y; positive angular velocity turns to the left).
+* Feature vector per frame, D = 3M + 3 channels (66 for 21 joints), MoGlow's order:
+  ``[x0, y0, z0, x1, ..., z_{M-1}, sideways, forward, rotational]``.  The pose is every
+  joint's position in the root frame of its own frame.  The control of frame t is the
+  root's motion from frame t to t+1, expressed in the root frame of t: sideways (local x)
+  and forward (local z) displacement in cm/frame and the change of facing angle in
+  rad/frame.  A clip of T+1 world frames therefore gives T feature frames (the last world
+  frame only supplies the final control).
+
+With these definitions `to_world` is the exact inverse of the feature extraction up to
+the root's starting position and heading (``origin``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .skeleton import Skeleton
+
+#: Index of the first control channel for a pose of M joints is 3M; the three are:
+SIDEWAYS, FORWARD, ROTATIONAL = 0, 1, 2
+
+
+def n_joints_of(dim: int) -> int:
+    """Joints in a feature vector of `dim` channels (3M + 3)."""
+    if dim < 6 or (dim - 3) % 3:
+        raise ValueError(f"feature dimension {dim} is not 3 * joints + 3")
+    return (dim - 3) // 3
+
+
+def split(clips: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(..., T, 3M+3) -> pose (..., T, M, 3) and control (..., T, 3)."""
+    m = n_joints_of(clips.shape[-1])
+    return clips[..., : 3 * m].reshape(*clips.shape[:-1], m, 3), clips[..., 3 * m :]
+
+
+def join(pose: np.ndarray, control: np.ndarray) -> np.ndarray:
+    """Inverse of `split`."""
+    return np.concatenate([pose.reshape(*pose.shape[:-2], -1), control], axis=-1)
+
+
+def rotate_y(v: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """Apply ``R(theta)`` (local -> world) to vectors v (..., 3) or ground vectors (..., 2=(x, z))."""
+    c, s = np.cos(theta), np.sin(theta)
+    x, z = v[..., 0], v[..., -1]
+    out = v.copy()
+    out[..., 0] = c * x + s * z
+    out[..., -1] = -s * x + c * z
+    return out
+
+
+def integrate_root(control: np.ndarray, origin: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Root ground position and facing angle per frame from the controls.
+
+    Arguments:
+        control: (..., T, 3) sideways, forward (cm/frame), rotational (rad/frame).
+        origin: (..., 3) = (x, z, theta) of the root at frame 0; zeros by default.
+
+    Returns:
+        position (..., T, 2) as world (x, z) and theta (..., T).
+    """
+    batch = control.shape[:-2]
+    if origin is None:
+        origin = np.zeros((*batch, 3), dtype=np.float64)
+    origin = np.broadcast_to(np.asarray(origin, dtype=np.float64), (*batch, 3))
+    control = control.astype(np.float64)
+    omega = control[..., 2]
+    theta = origin[..., 2:3] + np.concatenate(
+        [np.zeros((*batch, 1)), np.cumsum(omega[..., :-1], axis=-1)], axis=-1
+    )
+    step = rotate_y(control[..., :2], theta)  # world displacement from t to t+1
+    pos = origin[..., None, :2] + np.concatenate(
+        [np.zeros((*batch, 1, 2)), np.cumsum(step[..., :-1, :], axis=-2)], axis=-2
+    )
+    return pos, theta
+
+
+def to_world(clips: np.ndarray, origin: np.ndarray | None = None) -> np.ndarray:
+    """World joint positions (..., T, M, 3) from features (..., T, 3M+3).
+
+    The root trajectory is integrated from the controls starting at `origin`
+    ((..., 3) = x, z, theta; zeros by default, i.e. the first root frame is the world frame).
+    """
+    pose, control = split(np.asarray(clips))
+    pos, theta = integrate_root(control, origin)
+    world = rotate_y(pose.astype(np.float64), theta[..., None])
+    world[..., 0] += pos[..., None, 0]
+    world[..., 2] += pos[..., None, 1]
+    return world
+
+
+def mirror(clips: np.ndarray, skeleton: Skeleton) -> np.ndarray:
+    """Lateral mirror image: swap left/right joints, negate every joint's lateral (x)
+    coordinate (centre-line joints too), negate sideways and rotational velocity.
+
+    ``mirror(mirror(x)) == x``, and ``to_world(mirror(x))`` is ``to_world(x)`` reflected
+    in the plane x = 0 of the first root frame.
+    """
+    pose, control = split(np.asarray(clips))
+    pose = pose[..., skeleton.mirror_permutation(), :].copy()
+    pose[..., 0] *= -1
+    control = control.copy()
+    control[..., SIDEWAYS] *= -1
+    control[..., ROTATIONAL] *= -1
+    return join(pose, control)
+
+
+def invert_control(control: np.ndarray) -> np.ndarray:
+    """The control that undoes a step: root motion from frame t+1 back to t, in the frame of t+1.
+
+    If ``c = (d, omega)`` moves the root by world ``R(theta) d`` and turns it by omega, the
+    way back is ``-R(-omega) d`` in the new frame, turning by ``-omega``.  An involution.
+    """
+    omega = control[..., ROTATIONAL]
+    back = -rotate_y(control[..., :2], -omega)
+    return np.concatenate([back, -omega[..., None]], axis=-1)
+
+
+def reverse(clips: np.ndarray) -> np.ndarray:
+    """Time reversal with the one-frame shift that reversing a forward difference needs.
+
+    Frame t of the result is frame T-1-t of the input.  Its control must move the root from
+    input frame T-1-t to T-2-t, i.e. it is the inverse of the input control of frame
+    T-2-t (not of frame T-1-t, which is what merely negating the velocities would use).
+    The last reversed frame would need the step to the frame before the clip; it takes the
+    inverse of the input's last control, which keeps ``reverse(reverse(x)) == x`` and does
+    not affect positions inside the clip.  ``to_world(reverse(x), origin=end)`` is
+    ``to_world(x)`` reversed in time, where ``end`` is the input's last root (x, z, theta).
+    """
+    clips = np.asarray(clips)
+    pose, control = split(clips)
+    pose = pose[..., ::-1, :, :]
+    inv = invert_control(control)
+    shifted = np.concatenate([inv[..., -2::-1, :], inv[..., -1:, :]], axis=-2)
+    return join(pose, shifted).astype(clips.dtype, copy=False)

@@ -1,0 +1,31 @@
+"""Shared fixtures: a seeded generator per test, the real-data location, float64 helpers."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+#: Real data lives outside the repository (CI has it at the same place).
+SHARED = Path(os.environ.get("GRAPHMOGLOW_SHARED", Path(__file__).resolve().parents[2] / "shared"))
+BANDAI = SHARED / "data" / "bandai2_locomotion" / "bvh"
+CMU = SHARED / "data" / "cmu_locomotion"
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(1234)
+
+
+@pytest.fixture(autouse=True)
+def _seed_torch():
+    torch.manual_seed(1234)
+    yield
+
+
+def needs_shared(path: Path):
+    """Skip marker for tests that read the real data in ../shared."""
+    return pytest.mark.skipif(not path.exists(), reason=f"real data not found at {path}")
