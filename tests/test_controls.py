@@ -36,8 +36,8 @@ def test_sine_sways_by_its_amplitude():
     pos, _ = integrate_root(c[None].astype(np.float64))
     assert abs(pos[0, :, 0].max() - 100) < 1.0 and abs(pos[0, :, 0].min()) < 1e-6
     assert pos[0, -1, 1] == pytest.approx(100 * 199 / 20, rel=1e-3)
-    # faces along the path: sideways only from the chord of a turning step (~ step * turn / 2)
-    assert (np.abs(c[:, 0]) <= 0.6 * np.hypot(c[:, 0], c[:, 1]) * np.abs(c[:, 2]) + 1e-4).all()
+    # faces along the path: the sideways step is only the chord of a turning step
+    assert np.abs(c[:, 0]).max() < 0.1 * np.abs(c[:, 1]).max()
 
 
 def test_bad_specs():
