@@ -144,3 +144,75 @@ def reverse(clips: np.ndarray) -> np.ndarray:
     inv = invert_control(control)
     shifted = np.concatenate([inv[..., -2::-1, :], inv[..., -1:, :]], axis=-2)
     return join(pose, shifted).astype(clips.dtype, copy=False)
+
+
+# --- world positions -> features -----------------------------------------------------------
+
+#: Default smoothing of the facing direction: Gaussian with this sigma in seconds, applied to
+#: the forward unit vector (so it is fps-independent; 5 frames at 20 fps).  Smoothing removes
+#: the hips' and shoulders' swing at the step frequency from the heading, which would
+#: otherwise show up as a rotational velocity oscillating every step.
+FACING_SIGMA_S = 0.25
+
+
+def across_pairs(skeleton: Skeleton) -> list[tuple[int, int]]:
+    """The left/right pairs that span the body: both joints hang from the same centre-line joint.
+
+    In the 21-joint presets these are the hips (1, 5; parent: the root) and the shoulders
+    (13, 17; parent: neck or chest); limb joints further out have paired parents.  Read
+    from the skeleton, so any layout with a pelvis and a shoulder girdle works.
+    """
+    paired = {i for p in skeleton.pairs for i in p}
+    out = [
+        (l, r)
+        for l, r in skeleton.pairs
+        if skeleton.parents[l] == skeleton.parents[r] and skeleton.parents[l] not in paired
+    ]
+    if not out:
+        raise ValueError(f"skeleton {skeleton.name}: no left/right pair hangs from a centre-line joint")
+    return out
+
+
+def facing_angle(world: np.ndarray, skeleton: Skeleton, fps: float = 20.0, sigma_s: float = FACING_SIGMA_S) -> np.ndarray:
+    """Facing angle theta (T,) in radians, unwrapped, from world positions (T, M, 3).
+
+    The across vector (left minus right, summed over `across_pairs`) is projected onto the
+    ground; forward = across x up, i.e. ``(-a_z, a_x)`` in world (x, z), normalised, smoothed
+    with a Gaussian of `sigma_s` seconds (edges: nearest), renormalised;
+    ``theta = atan2(f_x, f_z)`` so that theta = 0 faces +z (see the conventions above).
+    """
+    from scipy.ndimage import gaussian_filter1d
+
+    across = sum(world[:, l] - world[:, r] for l, r in across_pairs(skeleton))
+    fwd = np.stack([-across[:, 2], across[:, 0]], axis=-1)  # world (x, z)
+    fwd /= np.maximum(np.linalg.norm(fwd, axis=-1, keepdims=True), 1e-9)
+    sigma = sigma_s * fps
+    if sigma > 0 and len(fwd) > 1:
+        fwd = gaussian_filter1d(fwd, sigma, axis=0, mode="nearest")
+        fwd /= np.maximum(np.linalg.norm(fwd, axis=-1, keepdims=True), 1e-9)
+    return np.unwrap(np.arctan2(fwd[:, 0], fwd[:, 1]))
+
+
+def from_world(
+    world: np.ndarray, skeleton: Skeleton, fps: float = 20.0, sigma_s: float = FACING_SIGMA_S
+) -> tuple[np.ndarray, np.ndarray]:
+    """Features (T, 3M+3) and origin (3,) = root (x, z, theta) at frame 0 from world (T+1, M, 3).
+
+    The root is joint 0 (the hips) projected to y = 0; heading from `facing_angle`.  Pose =
+    ``R(theta_t)^-1 (p - root_t)``; control t = root step t -> t+1 in the frame of t, and
+    ``theta_{t+1} - theta_t``.  ``to_world(features, origin)`` gives back ``world[:T]`` up to
+    float rounding (the last world frame only supplies the last control).
+    """
+    world = np.asarray(world, dtype=np.float64)
+    if world.ndim != 3 or world.shape[0] < 2 or world.shape[1] != skeleton.n_joints or world.shape[2] != 3:
+        raise ValueError(f"world positions of shape {world.shape}; expected (T+1 >= 2, {skeleton.n_joints}, 3)")
+    theta = facing_angle(world, skeleton, fps, sigma_s)
+    root = world[:, 0, [0, 2]]  # ground (x, z)
+    local = world.copy()
+    local[..., 0] -= root[:, None, 0]
+    local[..., 2] -= root[:, None, 1]
+    pose = rotate_y(local, -theta[:, None])
+    step = rotate_y(root[1:] - root[:-1], -theta[:-1])  # (T, 2) = (sideways, forward) cm/frame
+    control = np.concatenate([step, np.diff(theta)[:, None]], axis=-1)
+    origin = np.array([root[0, 0], root[0, 1], theta[0]])
+    return join(pose[:-1], control), origin

@@ -1,0 +1,52 @@
+"""MoGlow / Edinburgh locomotion npz files as an input format of ``graphmoglow prepare``.
+
+Such a file holds ``clips``: float (N, T, 3M+3), already in the feature layout of
+`graphmoglow.features` (root-local pose in cm, then sideways, forward, rotational control),
+at a frame rate the file does not record (MoGlow's sets are 20 fps; pass it explicitly).
+Each row is taken as one clip.
+"""
+
+from __future__ import annotations
+
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputFileError
+from ..features import n_joints_of
+
+
+def read_moglow_npz(path: str | Path, n_joints: int | None = None) -> np.ndarray:
+    """The ``clips`` array (N, T, D) of a MoGlow-style npz, float64, checked.
+
+    Arguments:
+        path: the npz file.
+        n_joints: joints the skeleton has; D must then be 3 * n_joints + 3.
+    """
+    path = str(path)
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            if "clips" not in f.files:
+                raise InputFileError(path, f"no 'clips' array (found: {', '.join(f.files) or 'nothing'})")
+            clips = np.asarray(f["clips"])
+    except (OSError, ValueError, zipfile.BadZipFile) as e:
+        raise InputFileError(path, f"not a readable npz file ({e})") from None
+    if clips.ndim != 3:
+        raise InputFileError(path, f"'clips' has shape {clips.shape}, expected (N, T, D)")
+    if clips.shape[0] == 0 or clips.shape[1] < 2:
+        raise InputFileError(path, f"'clips' has shape {clips.shape}: no clips or zero frames")
+    try:
+        m = n_joints_of(clips.shape[2])
+    except ValueError as e:
+        raise InputFileError(path, str(e)) from None
+    if n_joints is not None and m != n_joints:
+        raise InputFileError(path, f"'clips' has {clips.shape[2]} channels; the skeleton needs {3 * n_joints + 3}")
+    if not np.issubdtype(clips.dtype, np.number):
+        raise InputFileError(path, f"'clips' has non-numeric dtype {clips.dtype}")
+    clips = clips.astype(np.float64)
+    bad = ~np.isfinite(clips)
+    if bad.any():
+        n, t, d = (int(v) for v in np.argwhere(bad)[0])
+        raise InputFileError(path, f"'clips' holds NaN/inf (first at clip {n}, frame {t}, channel {d})")
+    return clips
