@@ -257,13 +257,13 @@ class MotionFlow(nn.Module):
             c = hist.shape[-1]
             with torch.autocast(xs.device.type, dtype=torch.bfloat16, enabled=getattr(self, "_bf16", False)):
                 feat = self.encoder(hist.reshape(b * (t - h), h, m, c))
-            feat = feat.float().reshape(b, t - h, -1)
+            feat = feat.to(xs.dtype).reshape(b, t - h, -1)
         else:
             feat = hist.reshape(b, t - h, -1)
         return torch.cat([feat, ctrl], dim=-1)
 
     def _log_jacobian_std(self) -> torch.Tensor:
-        return -torch.log(self.std[: self.pose_dim].double()).sum().float()
+        return -torch.log(self.std[: self.pose_dim].double()).sum().to(self.std.dtype)
 
     # -- the API --------------------------------------------------------------------------
     def log_prob(self, clips: torch.Tensor, history_mask: Optional[torch.Tensor] = None,

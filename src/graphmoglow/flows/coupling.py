@@ -35,8 +35,9 @@ class AffineCoupling(nn.Module):
 
     def _scale_shift(self, x1: torch.Tensor, cond: torch.Tensor, state: Any):
         shift, raw, state = self.net(x1, cond, state)
-        scale = torch.sigmoid(raw.float() + 2.0) + self.eps
-        return shift.float(), scale, state
+        dtype = torch.promote_types(x1.dtype, torch.float32)  # never below float32
+        scale = torch.sigmoid(raw.to(dtype) + 2.0) + self.eps
+        return shift.to(dtype), scale, state
 
     def forward(self, x: torch.Tensor, cond: torch.Tensor, state: Any = None):
         x1, x2 = x[..., : self.split], x[..., self.split :]

@@ -22,7 +22,7 @@ LOG_2PI = math.log(2 * math.pi)
 
 def gaussian_log_prob(z: torch.Tensor) -> torch.Tensor:
     """Standard normal log density of z (B, T, V, C), summed over (V, C) -> (B, T)."""
-    z = z.float()
+    z = z.to(torch.promote_types(z.dtype, torch.float32))
     return -0.5 * (z * z + LOG_2PI).sum(dim=(-2, -1))
 
 

@@ -59,6 +59,7 @@ class CouplingNet(nn.Module):
             if state is not None:
                 state = (state[0].to(inp.dtype), state[1].to(inp.dtype))
             h, state = self.lstm(inp, state)
-        out = self.out(h.float()).reshape(b, t, self.nodes, 2, self.out_channels)
-        # Carry the state in float32 whatever ran inside, so chaining is dtype-stable.
-        return out[..., 0, :], out[..., 1, :], (state[0].float(), state[1].float())
+        dtype = self.out.weight.dtype  # float32 (or float64 in tests), whatever ran inside
+        out = self.out(h.to(dtype)).reshape(b, t, self.nodes, 2, self.out_channels)
+        # Carry the state in the parameters' dtype, so chaining is dtype-stable under bf16.
+        return out[..., 0, :], out[..., 1, :], (state[0].to(dtype), state[1].to(dtype))
