@@ -1,0 +1,78 @@
+"""Tests for graphmoglow.viz and the render command: files appear, frames and colours are right."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from graphmoglow import skeleton as sk
+from graphmoglow.cli import main
+from graphmoglow.sampling import save_sequence
+from graphmoglow.viz import FILLED, render_strip
+
+from motion_fixtures import walking_clips
+
+
+def _write(path, rng, t=12):
+    clips = walking_clips(2, t, rng)
+    mask = np.zeros((2, t, 21), bool)
+    mask[:, :4, [18, 19, 20]] = True
+    generated = np.zeros((2, t), bool)
+    generated[:, 4:] = True
+    header = {"skeleton": sk.BANDAI21.to_dict(), "fps": 20.0}
+    save_sequence(path, clips, mask, generated, np.arange(2), header)
+    return clips
+
+
+def test_render_gif_and_strip(tmp_path, rng, capsys):
+    src = tmp_path / "seq.npz"
+    _write(src, rng)
+    gif, png = tmp_path / "a.gif", tmp_path / "a.png"
+    assert main(["render", str(src), "--out", str(gif), "--strip", str(png), "--index", "1", "--every", "4"]) == 0
+    with Image.open(gif) as im:
+        assert im.n_frames == 12
+    with Image.open(png) as im:
+        rgb = np.asarray(im.convert("RGB")).reshape(-1, 3).astype(int)
+    red = np.array([int(FILLED[i : i + 2], 16) for i in (1, 3, 5)])
+    assert (np.abs(rgb - red).sum(axis=1) < 30).sum() > 20  # the filled right arm is drawn red
+    assert not list(tmp_path.glob(".*tmp*"))  # no temporary files left behind
+
+
+def test_strip_without_mask_has_no_red(tmp_path, rng):
+    clips = walking_clips(1, 20, rng)[0]
+    out = tmp_path / "s.png"
+    render_strip(clips, sk.BANDAI21, out)
+    rgb = np.asarray(Image.open(out).convert("RGB")).reshape(-1, 3).astype(int)
+    red = np.array([int(FILLED[i : i + 2], 16) for i in (1, 3, 5)])
+    assert (np.abs(rgb - red).sum(axis=1) < 30).sum() == 0
+    assert (np.abs(rgb - 255).sum(axis=1) > 100).sum() > 50  # something was drawn
+
+
+def test_render_errors(tmp_path, rng, capsys):
+    src = tmp_path / "seq.npz"
+    _write(src, rng)
+    assert main(["render", str(src), "--out", str(tmp_path / "a.avi")]) == 2
+    assert "must end in .gif or .mp4" in capsys.readouterr().err
+    assert main(["render", str(src), "--out", str(tmp_path / "a.gif"), "--index", "5"]) == 2
+    assert "out of range (file has 2 sequences)" in capsys.readouterr().err
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, poses=np.zeros(3))
+    assert main(["render", str(bad), "--strip", str(tmp_path / "b.png")]) == 2
+    assert "bad.npz: no 'clips' array" in capsys.readouterr().err
+
+
+def test_existing_output_survives_failure(tmp_path, rng, monkeypatch):
+    src = tmp_path / "seq.npz"
+    _write(src, rng)
+    out = tmp_path / "keep.gif"
+    out.write_bytes(b"old")
+    import matplotlib.animation as anim
+
+    def boom(*a, **k):
+        raise RuntimeError("disk full")
+
+    monkeypatch.setattr(anim.FuncAnimation, "save", boom)
+    with pytest.raises(RuntimeError):
+        main(["render", str(src), "--out", str(out)])
+    assert out.read_bytes() == b"old"
