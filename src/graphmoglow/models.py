@@ -141,7 +141,7 @@ class ModelConfig:
 
 def nll_stats(logp: torch.Tensor, pose_dim: int) -> dict[str, float]:
     """Per-frame log p (nats, cm space) -> NLL in nats/dim, nats/frame and bits/frame."""
-    per_frame = -float(logp.double().mean())
+    per_frame = -float(logp.detach().double().mean())
     return {"nll_nats_per_dim": per_frame / pose_dim, "nll_nats_per_frame": per_frame,
             "nll_bits_per_frame": per_frame / math.log(2)}
 
@@ -266,9 +266,10 @@ class MotionFlow(nn.Module):
         return -torch.log(self.std[: self.pose_dim].double()).sum().to(self.std.dtype)
 
     # -- the API --------------------------------------------------------------------------
-    def log_prob(self, clips: torch.Tensor, history_mask: Optional[torch.Tensor] = None,
-                 state: Optional[State] = None, return_state: bool = False):
-        """log p (nats, cm space) of every frame t >= H of clips (B, T, D) -> (B, T - H)."""
+    def encode(self, clips: torch.Tensor, history_mask: Optional[torch.Tensor] = None,
+               state: Optional[State] = None):
+        """Frames t >= H of clips (B, T, D) -> latent z (B, T-H, 3M), log|det dz/dpose_cm|
+        (B, T-H) including the standardisation, and the final state."""
         self._check(clips, "clips")
         if clips.shape[-2] <= self.history:
             raise GraphMoGlowError(f"clips have {clips.shape[-2]} frames; need more than history={self.history}")
@@ -276,7 +277,16 @@ class MotionFlow(nn.Module):
         cond = self._conditioning(xs, history_mask)
         target = self._to_nodes(xs[:, self.history :, : self.pose_dim])
         z, logdet, state = self.flow(target, cond, state)
-        logp = gaussian_log_prob(z) + logdet + self._log_jacobian_std()
+        return z.reshape(*z.shape[:2], self.pose_dim), logdet + self._log_jacobian_std(), state
+
+    def log_prob(self, clips: torch.Tensor, history_mask: Optional[torch.Tensor] = None,
+                 state: Optional[State] = None, return_state: bool = False):
+        """log p (nats, cm space) of every frame t >= H of clips (B, T, D) -> (B, T - H).
+
+        `state` (default: zero) starts the couplings' LSTMs; ``return_state=True`` also
+        returns the state after the last frame."""
+        z, logdet, state = self.encode(clips, history_mask, state)
+        logp = gaussian_log_prob(z[..., None, :]) + logdet
         return (logp, state) if return_state else logp
 
     def forward(self, clips: torch.Tensor, history_mask: Optional[torch.Tensor] = None) -> torch.Tensor:

@@ -1,0 +1,160 @@
+"""Whole models (MG, SMG, STMG at tiny sizes): invertibility, per-frame log-det against the
+autograd Jacobian, gradients, save/load, step-by-step == whole window, masks."""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import pytest
+import torch
+
+from graphmoglow import skeleton as sk
+from graphmoglow.errors import GraphMoGlowError
+from graphmoglow.models import ModelConfig, build_model, nll_stats
+
+SKEL = sk.get("bandai21")
+D = SKEL.pose_dim + 3
+H = 4
+VARIANTS = [("mg", None), ("mg", "graph"), ("smg", None), ("stmg", None)]
+
+
+def _model(name, layout=None, dtype=torch.float64, **kw):
+    rng = np.random.default_rng(0)
+    cfg = ModelConfig(model=name, layout=layout, steps=3, hidden=6, history=H, gcn_features=3,
+                      stgcn_features=3, stgcn_layers=1, temporal_kernel=3, **kw)
+    model = build_model(cfg, SKEL, rng.normal(size=D) * 5, rng.uniform(0.5, 3.0, size=D)).to(dtype)
+    # Random (non-zero) coupling outputs, so the couplings are not volume preserving.
+    for mod in model.modules():
+        if hasattr(mod, "out") and isinstance(mod.out, torch.nn.Linear):
+            torch.nn.init.normal_(mod.out.weight, std=0.1)
+    x = _clips(3, H + 4, dtype)
+    model.data_init(x)
+    model.eval()
+    return model, x
+
+
+def _clips(b, t, dtype=torch.float64):
+    g = torch.Generator().manual_seed(7)
+    return (torch.randn(b, t, D, generator=g) * 4).to(dtype)
+
+
+@pytest.mark.parametrize("name,layout", VARIANTS)
+@pytest.mark.parametrize("dtype,tol", [(torch.float32, 1e-4), (torch.float64, 1e-10)])
+def test_invert_whole_model(name, layout, dtype, tol):
+    model, x = _model(name, layout, dtype)
+    xs = model._standardise(x)
+    cond = model._conditioning(xs, None)
+    target = model._to_nodes(xs[:, H:, : model.pose_dim])
+    z, ld, _ = model.flow(target, cond)
+    back, ld_inv, _ = model.flow.inverse(z, cond)
+    assert (back - target).norm() / target.norm() < tol
+    assert torch.allclose(ld, -ld_inv, atol=1e-3 if dtype == torch.float32 else 1e-9)
+
+
+@pytest.mark.parametrize("name,layout", VARIANTS)
+def test_logdet_equals_jacobian_whole_model(name, layout):
+    model, x = _model(name, layout)
+    _, logdet, _ = model.encode(x)
+    for t in (0, 2):  # first target frame and one with carried LSTM state
+        def f(pose, t=t):
+            xx = x.clone()
+            xx[0, H + t, : model.pose_dim] = pose
+            return model.encode(xx[:1])[0][0, t]
+        jac = torch.autograd.functional.jacobian(f, x[0, H + t, : model.pose_dim])
+        assert torch.allclose(torch.linalg.slogdet(jac)[1], logdet[0, t], atol=1e-8)
+
+
+@pytest.mark.parametrize("name,layout", VARIANTS)
+def test_logdet_gradients_reach_every_parameter_whole_model(name, layout):
+    model, x = _model(name, layout, torch.float32, history_dropout=0.0)
+    model.train()
+    (-model.log_prob(x).mean()).backward()
+    for n, p in model.named_parameters():
+        assert p.grad is not None and p.grad.abs().sum() > 0, n
+
+
+@pytest.mark.parametrize("name,layout", VARIANTS)
+def test_invert_step_chain_equals_window_and_sample_step(name, layout):
+    model, x = _model(name, layout, mask_channel=(name == "stmg"))
+    mask = torch.rand(x.shape[0], x.shape[1], SKEL.n_joints) > 0.3
+    full = model.log_prob(x, history_mask=mask)
+    state = model.initial_state(x.shape[0])
+    steps, sampled_state = [], state
+    for t in range(H, x.shape[1]):
+        hist, ctrl, pose = x[:, t - H : t], x[:, t, -3:], x[:, t, :-3]
+        lp, new_state = model.log_prob_step(hist, ctrl, pose, state, history_mask=mask[:, t - H : t])
+        steps.append(lp)
+        # sample_step with the frame's own z reproduces the frame and the state.
+        z = model.encode(torch.cat([hist, x[:, t : t + 1]], 1), mask[:, t - H : t + 1], state)[0][:, 0]
+        gen, s_state = model.sample_step(hist, ctrl, state, history_mask=mask[:, t - H : t], z=z)
+        assert torch.allclose(gen, pose, atol=1e-8)
+        assert all(torch.allclose(a, b, atol=1e-10) for (a, _), (b, _) in zip(s_state, new_state))
+        state = new_state
+    assert (torch.stack(steps, 1) - full).abs().max() < 1e-5
+
+
+def test_invert_sample_step_then_density_of_z():
+    model, x = _model("stmg")
+    state = model.initial_state(2)
+    z = torch.randn(2, model.pose_dim, dtype=torch.float64)
+    pose, _ = model.sample_step(x[:2, :H], x[:2, H, -3:], state, z=z)
+    lp, _ = model.log_prob_step(x[:2, :H], x[:2, H, -3:], pose, state)
+    window = torch.cat([x[:2, :H], torch.cat([pose, x[:2, H, -3:]], -1)[:, None]], 1)
+    z_back, logdet, _ = model.encode(window)
+    assert torch.allclose(z_back[:, 0], z, atol=1e-9)
+    expect = -0.5 * (z**2).sum(-1) - 0.5 * model.pose_dim * np.log(2 * np.pi) + logdet[:, 0]
+    assert torch.allclose(lp, expect, atol=1e-9)
+
+
+def test_float32_step_chain_close():
+    model, x = _model("mg", dtype=torch.float32)
+    full = model.log_prob(x)
+    state, out = model.initial_state(x.shape[0]), []
+    for t in range(H, x.shape[1]):
+        lp, state = model.log_prob_step(x[:, t - H : t], x[:, t, -3:], x[:, t, :-3], state)
+        out.append(lp)
+    assert ((torch.stack(out, 1) - full).abs() / full.abs()).max() < 1e-5
+
+
+@pytest.mark.parametrize("name", ["mg", "stmg"])
+def test_invert_save_load_identical_nll(name):
+    model, x = _model(name, dtype=torch.float32)
+    before = model.log_prob(x)
+    buf = io.BytesIO()
+    torch.save(model.state_dict(), buf)
+    buf.seek(0)
+    torch.manual_seed(99)  # a different init: everything must come from the file
+    fresh, _ = _model(name, dtype=torch.float32)
+    fresh2 = build_model(model.config, SKEL, np.zeros(D), np.ones(D))
+    fresh2.load_state_dict(torch.load(buf))
+    fresh2.train()
+    fresh2.data_init(x * 3)  # initialised flag loaded: must be a no-op
+    fresh2.eval()
+    assert torch.equal(fresh2.log_prob(x), before)
+
+
+def test_masked_markers_are_filled_before_conditioning():
+    model, x = _model("smg", history_dropout=0.0)
+    mask = torch.ones(x.shape[0], x.shape[1], SKEL.n_joints, dtype=torch.bool)
+    mask[:, :H, list(SKEL.groups["right_arm"])] = False
+    y = x.clone()
+    for j in SKEL.groups["right_arm"]:
+        y[:, :H, 3 * j : 3 * j + 3] += 50.0  # hidden values must not matter
+    assert torch.allclose(model.log_prob(x, mask), model.log_prob(y, mask))
+    assert not torch.allclose(model.log_prob(x), model.log_prob(y))
+    # "zero" fill is the paper's M_b (.) X: identical to zeroing the markers by hand.
+    z = x.clone()
+    for j in SKEL.groups["right_arm"]:
+        z[:, :H, 3 * j : 3 * j + 3] = 0.0
+    assert torch.allclose(model.log_prob(x, mask), model.log_prob(z))
+
+
+def test_nll_units_and_bad_input():
+    model, x = _model("mg")
+    s = nll_stats(model.log_prob(x), model.pose_dim)
+    assert np.isclose(s["nll_bits_per_frame"], s["nll_nats_per_dim"] * model.pose_dim / np.log(2))
+    with pytest.raises(GraphMoGlowError, match="channels"):
+        model.log_prob(x[..., :-1])
+    with pytest.raises(GraphMoGlowError, match="graph"):
+        ModelConfig(model="smg", layout="flat").validate()
