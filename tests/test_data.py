@@ -1,0 +1,81 @@
+"""Windows, splits and statistics (graphmoglow.data)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from graphmoglow import features as F
+from graphmoglow import skeleton as S
+from graphmoglow.data import (
+    STD_FLOOR,
+    SplitArrays,
+    WindowDataset,
+    WindowIndex,
+    augmented_stats,
+    split_clips,
+    window_starts,
+    window_stride,
+)
+from graphmoglow.errors import GraphMoGlowError
+
+
+@pytest.mark.parametrize(
+    "length, window, stride, starts",
+    [(100, 80, 40, [0, 20]), (80, 80, 40, [0]), (79, 80, 40, []), (200, 80, 40, [0, 40, 80, 120]), (130, 80, 40, [0, 40, 50])],
+)
+def test_window_starts_cover_the_tail(length, window, stride, starts):
+    assert window_starts(length, window, stride).tolist() == starts
+
+
+def test_stride_and_bad_overlap():
+    assert window_stride(80, 0.5) == 40 and window_stride(11, 0.99) == 1 and window_stride(40, 0.0) == 40
+    with pytest.raises(GraphMoGlowError):
+        window_stride(80, 1.0)
+
+
+def test_window_index_and_lazy_dataset(rng):
+    lengths = [100, 50, 130]
+    frames = rng.normal(size=(sum(lengths), 9)).astype(np.float32)
+    index = WindowIndex(lengths, 80, 0.5)
+    assert len(index) == 2 + 0 + 3 and index.short_clips.tolist() == [1]
+    assert [index[i] for i in range(len(index))] == [(0, 0), (0, 20), (2, 0), (2, 40), (2, 50)]
+    ds = WindowDataset(frames, lengths, index)
+    np.testing.assert_array_equal(ds[3], frames[150 + 40 : 150 + 120])
+    assert ds.batch([0, 4]).shape == (2, 80, 9)
+    arrays = SplitArrays.build(np.split(frames, [100, 150]), ["a", "b", "c"], np.zeros((3, 3)), 80, 0.5)
+    np.testing.assert_array_equal(arrays.clips[3], ds[3])
+    assert arrays.window_clip.tolist() == [0, 0, 2, 2, 2] and arrays.clip_names.tolist() == ["a", "b", "c"]
+
+
+def test_splits_by_clip_seeded_with_holdout():
+    names = [f"walk_{s}_{i:03d}.bvh" for s in ("normal", "elderly") for i in range(50)]
+    a = split_clips(names, (0.8, 0.1, 0.1), seed=3)
+    assert a == split_clips(names, (0.8, 0.1, 0.1), seed=3)
+    assert a != split_clips(names, (0.8, 0.1, 0.1), seed=4)
+    assert sorted(a["train"] + a["val"] + a["test"]) == list(range(100))
+    assert (len(a["train"]), len(a["val"]), len(a["test"])) == (80, 10, 10)
+    h = split_clips(names, (0.8, 0.1, 0.1), seed=3, holdout="*elderly*")
+    elderly = set(range(50, 100))
+    assert elderly <= set(h["test"]) and not elderly & set(h["train"] + h["val"])
+    assert len(h["train"]) == 40
+
+
+def test_augmented_stats_match_explicit_augmentation(rng):
+    skel = S.EDINBURGH21
+    w = rng.normal(loc=2.0, size=(7, 20, 66))
+    w[..., 28] = 0.0  # height of a centre-line joint (9): untouched by mirror and reverse
+    mean, std = augmented_stats(w, skel)
+    aug = np.concatenate([w, F.mirror(w, skel), F.reverse(w), F.reverse(F.mirror(w, skel))])
+    expect_std = aug.reshape(-1, 66).std(0)
+    np.testing.assert_allclose(mean, aug.reshape(-1, 66).mean(0), atol=1e-12)
+    np.testing.assert_allclose(std, np.maximum(expect_std, STD_FLOOR), atol=1e-12)
+    assert std[28] == STD_FLOOR
+    # Mirroring makes every lateral coordinate and the sideways/rotational controls zero-mean.
+    np.testing.assert_allclose(mean[0:63:3], 0.0, atol=1e-12)
+    np.testing.assert_allclose(mean[[63, 65]], 0.0, atol=1e-12)
+
+
+def test_no_training_window_is_an_error():
+    with pytest.raises(GraphMoGlowError, match="window"):
+        augmented_stats(np.zeros((0, 80, 66)), S.EDINBURGH21)
