@@ -71,8 +71,11 @@ def test_augmented_stats_match_explicit_augmentation(rng):
     np.testing.assert_allclose(mean, aug.reshape(-1, 66).mean(0), atol=1e-12)
     np.testing.assert_allclose(std, np.maximum(expect_std, STD_FLOOR), atol=1e-12)
     assert std[28] == STD_FLOOR
-    # Mirroring makes every lateral coordinate and the sideways/rotational controls zero-mean.
-    np.testing.assert_allclose(mean[0:63:3], 0.0, atol=1e-12)
+    # Mirroring: centre-line joints' lateral coordinate and the sideways/rotational controls
+    # become zero-mean; a left joint's mean lateral coordinate is minus its right partner's.
+    np.testing.assert_allclose(mean[[0, 27, 30, 33, 36]], 0.0, atol=1e-12)
+    for l, r in skel.pairs:
+        assert mean[3 * l] == pytest.approx(-mean[3 * r], abs=1e-12)
     np.testing.assert_allclose(mean[[63, 65]], 0.0, atol=1e-12)
 
 
