@@ -1,0 +1,308 @@
+"""`graphmoglow evaluate`: the paper's metrics (and ours) for one file of generated motion.
+
+Sits on top of `graphmoglow.metrics` and reads sequence files (`graphmoglow.sampling`,
+docs/CONTRACTS.md).  `evaluate_sequences` is the Python entry point the report calls for every
+model, setting, baseline and for the ground truth; `plot_footstep_curves` draws curves like
+the paper's Figs. 6 and 7 (black dots at v_tol^95).
+
+Which frames are measured:
+
+* ``generation``: only each sequence's generated frames (the span from its first to its last
+  generated frame) -- the seed history is real motion, and with hidden markers it holds
+  placeholders, so including it would measure the data, not the model.  Sequences without
+  generated frames are measured whole.
+* ``reconstruction``: every frame (the reconstructed motion is the whole take); the
+  hidden-marker error uses every (frame, joint) entry that ``mask`` marks as hidden.
+
+The reference (ground truth) goes through the same footstep, bone-length and foot-skating
+analyses (the "ground truth" row of the tables); its per-bone mean lengths are the target of
+the bone RMSE.  Footstep counts are per sequence, so they depend on sequence length: compare
+sets of equally long sequences (the JSON records both lengths).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from .atomic import atomic_path, save_json
+from .errors import GraphMoGlowError, InputFileError
+from .metrics import bone_analysis, diversity, foot_skating, footsteps_both, hidden_marker_error
+from .metrics.bones import reference_lengths
+from .metrics.footsteps import DEFAULT_V_TOLS, FootstepResult
+from .skeleton import PRESETS, Skeleton
+
+TASKS = ("generation", "reconstruction")
+
+
+def _to_list(clips: np.ndarray | Sequence[np.ndarray], what: str) -> list[np.ndarray]:
+    if isinstance(clips, np.ndarray):
+        if clips.ndim != 3:
+            raise GraphMoGlowError(f"{what}: expected (N, T, D) clips, got shape {clips.shape}")
+        return [c for c in clips]
+    out = [np.asarray(c) for c in clips]
+    if not out or any(c.ndim != 2 for c in out):
+        raise GraphMoGlowError(f"{what}: expected a non-empty list of (T, D) clips")
+    return out
+
+
+def select_frames(clips: np.ndarray | Sequence[np.ndarray], generated: np.ndarray | None) -> list[np.ndarray]:
+    """Per sequence, the span from its first to its last generated frame (whole if none)."""
+    seqs = _to_list(clips, "clips")
+    if generated is None:
+        return seqs
+    generated = np.asarray(generated, dtype=bool)
+    if generated.shape[0] != len(seqs):
+        raise GraphMoGlowError(f"generated has {generated.shape[0]} rows for {len(seqs)} sequences")
+    out = []
+    for c, g in zip(seqs, generated):
+        idx = np.flatnonzero(g[: len(c)])
+        out.append(c[idx[0] : idx[-1] + 1] if idx.size else c)
+    return out
+
+
+def _check_finite(seqs: list[np.ndarray], what: str) -> None:
+    for i, c in enumerate(seqs):
+        if not np.isfinite(c).all():
+            raise GraphMoGlowError(f"{what}: sequence {i} holds NaN or infinite values in the evaluated frames")
+
+
+def _footsteps_json(results: dict[str, FootstepResult]) -> dict:
+    """MoGlow's definition at the top level (the paper's numbers), the robust one under ``robust``."""
+    out = results["moglow"].to_dict()
+    out["robust"] = results["robust"].to_dict()
+    return out
+
+
+def evaluate_sequences(
+    reference_clips: np.ndarray | Sequence[np.ndarray],
+    generated_clips: np.ndarray | Sequence[np.ndarray],
+    skeleton: Skeleton,
+    fps: float,
+    mask: np.ndarray | None = None,
+    ground_truth: np.ndarray | None = None,
+    task: str = "generation",
+    generated: np.ndarray | None = None,
+    seed_index: np.ndarray | None = None,
+    reference_generated: np.ndarray | None = None,
+    v_tols: Sequence[float] | None = None,
+    min_samples: int = 2,
+    max_gap: int = 1,
+    contact_cm: float = 3.0,
+    slide_cm_s: float = 20.0,
+) -> dict:
+    """Every metric of one set of sequences against a reference set, as a JSON-ready dict.
+
+    Arguments:
+        reference_clips: ground-truth clips (N_r, T_r, D) or a list of (T_i, D).
+        generated_clips: the motion to evaluate, (N, T, D) or a list.
+        skeleton, fps: the clips' skeleton and frame rate.
+        mask: (N, T, M) bool, True = hidden; needed for the hidden-marker error.
+        ground_truth: (N, T, D) real motion for the same frames; for ``reconstruction`` it
+            defaults to `reference_clips` when those have the same shape.
+        task: ``"generation"`` or ``"reconstruction"`` (see the module docstring).
+        generated: (N, T) bool, generated frames (restricts ``generation`` metrics).
+        seed_index: (N,) for the diversity of samples sharing a seed.
+        reference_generated: frame selection for the reference, if it is a sequence file too.
+        v_tols: footstep tolerance sweep (cm/s); 0..300 by 1 if None.
+        min_samples, max_gap: parameters of the robust footstep definition.
+        contact_cm, slide_cm_s: foot-skating contact height and sliding speed.
+    """
+    if task not in TASKS:
+        raise GraphMoGlowError(f"unknown task {task!r}; use {' or '.join(TASKS)}")
+    if fps <= 0:
+        raise GraphMoGlowError(f"fps must be positive, got {fps}")
+    d = skeleton.pose_dim + 3
+    ref = select_frames(reference_clips, reference_generated)
+    full = _to_list(generated_clips, "generated clips")
+    for what, seqs in (("reference", ref), ("generated", full)):
+        bad = {c.shape[-1] for c in seqs} - {d}
+        if bad:
+            raise GraphMoGlowError(
+                f"{what} clips have {sorted(bad)} channels; skeleton {skeleton.name} needs {d}"
+            )
+    gen = select_frames(full, generated if task == "generation" else None)
+    _check_finite(ref, "reference")
+    _check_finite(gen, "generated")
+    sweep = DEFAULT_V_TOLS if v_tols is None else np.asarray(list(v_tols), dtype=np.float64)
+    fs_kw = {"v_tols": sweep, "min_samples": min_samples, "max_gap": max_gap}
+    sk_kw = {"contact_cm": contact_cm, "slide_cm_s": slide_cm_s}
+
+    target = reference_lengths(ref, skeleton)
+    result: dict[str, Any] = {
+        "task": task,
+        "skeleton": skeleton.name,
+        "fps": float(fps),
+        "n_sequences": len(gen),
+        "frames": "generated" if task == "generation" and generated is not None and np.any(generated) else "all",
+        "mean_sequence_frames": float(np.mean([len(c) for c in gen])),
+        "footsteps": _footsteps_json(footsteps_both(gen, skeleton, fps, **fs_kw)),
+        "bones": bone_analysis(gen, skeleton, reference_length_cm=target),
+        "foot_skating": foot_skating(gen, skeleton, fps, **sk_kw),
+        "diversity": None,
+    }
+    if seed_index is not None:
+        stacked = np.asarray(generated_clips) if isinstance(generated_clips, np.ndarray) else None
+        if stacked is not None:
+            result["diversity"] = diversity(stacked, seed_index, generated if task == "generation" else None)
+    if task == "reconstruction":
+        truth = ground_truth
+        if truth is None:
+            ref_arr = np.asarray(reference_clips) if isinstance(reference_clips, np.ndarray) else None
+            if ref_arr is None or not isinstance(generated_clips, np.ndarray) or ref_arr.shape != generated_clips.shape:
+                raise GraphMoGlowError(
+                    "reconstruction needs the ground truth: the generated file has no 'ground_truth' "
+                    "and the reference clips do not have the same shape"
+                )
+            truth = ref_arr
+        if mask is None:
+            raise GraphMoGlowError("reconstruction needs the mask of hidden markers")
+        if not np.isfinite(np.asarray(truth)).all():
+            raise GraphMoGlowError("ground truth holds NaN or infinite values")
+        hm = hidden_marker_error(np.asarray(generated_clips), truth, mask, skeleton)
+        result["hidden_marker_error_cm"] = hm["mean_cm"]
+        result["hidden_marker_error_per_joint_cm"] = hm["per_joint_cm"]
+        result["hidden_entries"] = hm["n_entries"]
+    result["reference"] = {
+        "n_sequences": len(ref),
+        "mean_sequence_frames": float(np.mean([len(c) for c in ref])),
+        "footsteps": _footsteps_json(footsteps_both(ref, skeleton, fps, **fs_kw)),
+        "bones": bone_analysis(ref, skeleton, reference_length_cm=target),
+        "foot_skating": foot_skating(ref, skeleton, fps, **sk_kw),
+        "bone_length_cm": {skeleton.names[c]: float(v) for (_, c), v in zip(skeleton.bones, target)},
+    }
+    return result
+
+
+def _curve_of(result: Any, definition: str) -> tuple[np.ndarray, np.ndarray, float | None]:
+    """(v_tol, count, v_tol_95) from a FootstepResult, a footsteps dict or an evaluate dict."""
+    if isinstance(result, FootstepResult):
+        return result.v_tol, result.count, result.v_tol_95
+    if isinstance(result, Mapping):
+        if "footsteps" in result:
+            result = result["footsteps"]
+        if definition == "robust" and "robust" in result:
+            result = result["robust"]
+        if "curve" in result:
+            c = result["curve"]
+            return np.asarray(c["v_tol"], float), np.asarray(c["count"], float), result.get("v_tol_95")
+    raise GraphMoGlowError("cannot find a footstep curve in the result given to the plot")
+
+
+def plot_footstep_curves(results: Mapping[str, Any], path: str | Path, definition: str = "moglow",
+                         title: str | None = None) -> None:
+    """Footstep count against tolerance for every labelled result, black dots at v_tol^95.
+
+    Arguments:
+        results: {label: FootstepResult, ``footsteps`` dict or `evaluate_sequences` dict}.
+        path: PNG (or any matplotlib format) written atomically.
+        definition: which curve of a dict result to draw, ``"moglow"`` or ``"robust"``.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if not results:
+        raise GraphMoGlowError("no footstep curves to plot")
+    fig, ax = plt.subplots(figsize=(5.5, 3.6), dpi=110)
+    try:
+        for label, res in results.items():
+            v, count, v95 = _curve_of(res, definition)
+            ax.plot(v, count, label=label, lw=1.4)
+            if v95 is not None:
+                ax.plot([v95], [float(np.interp(v95, v, count))], "o", color="black", ms=4)
+        ax.set_xlabel("tolerance $v_{tol}$ (cm/s)")
+        ax.set_ylabel("footsteps per sequence $f_{est}$")
+        ax.set_title(title or f"footstep analysis ({definition})")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp)
+    finally:
+        plt.close(fig)
+
+
+# --- command line ------------------------------------------------------------------------
+
+
+def _load(path: str) -> Any:
+    from .sampling import load_sequence  # the sequence-file contract lives there
+
+    return load_sequence(path)
+
+
+def _skeleton_of(args: argparse.Namespace, gen: Any, ref: Any) -> Skeleton:
+    if args.skeleton:
+        if args.skeleton not in PRESETS:
+            raise GraphMoGlowError(f"unknown skeleton {args.skeleton!r}; presets: {', '.join(PRESETS)}")
+        return PRESETS[args.skeleton]
+    for seq in (gen, ref):
+        if "skeleton" in seq.header:
+            return Skeleton.from_dict(seq.header["skeleton"])
+    raise InputFileError(gen.path, "no skeleton in the header; name one with --skeleton")
+
+
+def add_evaluate_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--reference", required=True, help="ground truth: a sequence file or a prepared split (npz with 'clips')")
+    p.add_argument("--generated", required=True, help="sequence file written by generate / reconstruct")
+    p.add_argument("--task", choices=TASKS, default="generation")
+    p.add_argument("--out", required=True, help="METRICS.json (written atomically)")
+    p.add_argument("--plot", help="footstep curves of generated vs reference (PNG)")
+    p.add_argument("--skeleton", help="preset, if the files' headers do not say (overrides them)")
+    p.add_argument("--fps", type=float, help="frame rate, if the header does not say (default 20)")
+    p.add_argument("--v-max", type=float, default=300.0, help="largest footstep tolerance, cm/s (300)")
+    p.add_argument("--v-step", type=float, default=1.0, help="footstep tolerance step, cm/s (1)")
+    p.add_argument("--min-samples", type=int, default=2, help="robust footsteps: shortest step in speed samples (2)")
+    p.add_argument("--max-gap", type=int, default=1, help="robust footsteps: longest gap closed, samples (1)")
+    p.add_argument("--contact-cm", type=float, default=3.0, help="foot skating: contact height above the lowest heel (3 cm)")
+    p.add_argument("--slide-cm-s", type=float, default=20.0, help="foot skating: sliding speed (20 cm/s)")
+
+
+def evaluate_command(args: argparse.Namespace) -> int:
+    if args.v_step <= 0 or args.v_max <= 0:
+        raise GraphMoGlowError("--v-max and --v-step must be positive")
+    gen = _load(args.generated)
+    ref = _load(args.reference)
+    skeleton = _skeleton_of(args, gen, ref)
+    fps = float(args.fps) if args.fps else float(gen.header.get("fps", ref.header.get("fps", 20.0)))
+    for seq, path in ((gen, args.generated), (ref, args.reference)):
+        if seq.clips.shape[-1] != skeleton.pose_dim + 3:
+            raise InputFileError(path, f"clips have {seq.clips.shape[-1]} channels; skeleton {skeleton.name} needs {skeleton.pose_dim + 3}")
+        if "skeleton" in seq.header and tuple(seq.header["skeleton"].get("names", ())) != skeleton.names:
+            raise InputFileError(path, f"its skeleton's joints differ from {skeleton.name}'s")
+    if args.task == "reconstruction" and gen.ground_truth is None and ref.clips.shape != gen.clips.shape:
+        raise InputFileError(args.generated, "no 'ground_truth' and the reference's clips have another shape, "
+                             f"{ref.clips.shape} vs {gen.clips.shape}")
+    if args.task == "generation" and not gen.generated.any():
+        print("note: the generated file marks no frame as generated; every frame is evaluated")
+    try:
+        result = evaluate_sequences(
+            ref.clips, gen.clips, skeleton, fps,
+            mask=gen.mask, ground_truth=gen.ground_truth, task=args.task,
+            generated=gen.generated, seed_index=gen.seed_index,
+            reference_generated=ref.generated if ref.generated.any() else None,
+            v_tols=np.arange(0.0, args.v_max + args.v_step / 2, args.v_step),
+            min_samples=args.min_samples, max_gap=args.max_gap,
+            contact_cm=args.contact_cm, slide_cm_s=args.slide_cm_s,
+        )
+    except GraphMoGlowError as e:
+        raise InputFileError(args.generated, str(e)) from None
+    result["inputs"] = {"reference": str(args.reference), "generated": str(args.generated),
+                        "generated_header": {k: gen.header[k] for k in ("command", "model", "checkpoint", "seed") if k in gen.header}}
+    save_json(args.out, result)
+    if args.plot:
+        plot_footstep_curves({"generated": result, "ground truth": result["reference"]}, args.plot)
+    fs, rf, b = result["footsteps"], result["reference"]["footsteps"], result["bones"]
+    line = (f"f_est {fs['f_est']:.2f} (ground truth {rf['f_est']:.2f}), v_tol95 {fs['v_tol_95']} cm/s "
+            f"(gt {rf['v_tol_95']}), robust f_est {fs['robust']['f_est']:.2f} (gt {rf['robust']['f_est']:.2f}), "
+            f"bone rmse {b['rmse_cm']:.3f} cm, std {b['std_cm']:.3f} cm")
+    if "hidden_marker_error_cm" in result and result["hidden_marker_error_cm"] is not None:
+        line += f", hidden-marker error {result['hidden_marker_error_cm']:.2f} cm"
+    print(line)
+    print(f"wrote {args.out}" + (f" and {args.plot}" if args.plot else ""))
+    return 0
