@@ -123,3 +123,43 @@ def test_bad_input(rng):
         make_filler("gaussian").fill(clips, mask)
     with pytest.raises(GraphMoGlowError, match="unknown baseline"):
         make_filler("magic")
+
+
+# --- sanity figures on the prepared Bandai set (REFERENCE_NOTES: mean pose 9-18 cm; PCA 5.7 /
+# 11.2 and conditional Gaussian 3.0 / 6.5 for right arm / left leg).  Reads the prepared folder
+# that `graphmoglow prepare` writes; skipped where it does not exist.
+import os  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from conftest import needs_shared  # noqa: E402
+
+PREPARED = Path(os.environ.get("GRAPHMOGLOW_PREPARED", "/tmp/prep_bandai"))
+
+
+@needs_shared(PREPARED / "test.npz")
+def test_bandai_gap_filling_sanity_figures():
+    from graphmoglow.skeleton import BANDAI21
+
+    frames = {s: np.load(PREPARED / f"{s}.npz")["frames"].astype(np.float64) for s in ("train", "val", "test")}
+    train, val, test = frames["train"][::2], frames["val"][::5, None], frames["test"][::5, None]
+    m = BANDAI21.n_joints
+
+    def hidden(group, n):
+        mask = np.zeros((n, 1, m), bool)
+        mask[..., list(BANDAI21.groups[group])] = True
+        return mask
+
+    def err(filled, truth, mask):
+        d = np.linalg.norm((filled - truth)[..., :-3].reshape(*mask.shape, 3), axis=-1)
+        return d[mask].mean()
+
+    got = {}
+    for group in ("right_arm", "left_leg"):
+        mt = hidden(group, len(test))
+        for name in ("mean", "gaussian", "pca"):
+            f = make_filler(name, **({"ks": [1, 2, 4, 6, 8, 10, 15, 20]} if name == "pca" else {}))
+            f.fit(train, val, hidden(group, len(val))) if name == "pca" else f.fit(train)
+            got[group, name] = err(f.fill(test, mt), test, mt)
+    assert 2.5 < got["right_arm", "gaussian"] < 3.6 and 5.5 < got["left_leg", "gaussian"] < 7.5
+    assert 4.8 < got["right_arm", "pca"] < 6.5 and 9.5 < got["left_leg", "pca"] < 12.5
+    assert 9 < got["right_arm", "mean"] < 18 and 9 < got["left_leg", "mean"] < 18

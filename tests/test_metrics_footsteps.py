@@ -135,3 +135,29 @@ def test_footstep_foot_skating_contact_speed():
     assert sk["mean_speed_cm_s"] == pytest.approx((10.0 + 40.0) / 2)
     assert sk["sliding_fraction"] == pytest.approx(0.5)
     assert sk["contact_fraction"] == pytest.approx(4 / 7)
+
+
+# --- the ground-truth row on the prepared Bandai test set (REFERENCE_NOTES: about 10.5-11.7
+# footsteps per 100-frame sequence, v_tol95 near 9 cm/s, steps 0.24 +- 0.15 s; 0.5 cm of noise
+# doubles the raw count).  Skipped where `graphmoglow prepare` has not written the folder.
+import os  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from conftest import needs_shared  # noqa: E402
+
+PREPARED = Path(os.environ.get("GRAPHMOGLOW_PREPARED", "/tmp/prep_bandai"))
+
+
+@needs_shared(PREPARED / "test.npz")
+def test_footstep_bandai_ground_truth_and_noise():
+    z = np.load(PREPARED / "test.npz")
+    starts = np.concatenate([[0], np.cumsum(z["clip_lengths"])[:-1]])
+    seqs = np.stack([z["frames"][s : s + 100] for s, n in zip(starts, z["clip_lengths"]) if n >= 100])
+    clean = footsteps_both(seqs, SK, FPS)
+    assert 10 < clean["moglow"].f_est < 13 and 5 <= clean["moglow"].v_tol_95 <= 15
+    assert 0.18 < clean["moglow"].step_mean_s < 0.3
+    noisy = seqs.copy()
+    noisy[..., :-3] += np.random.default_rng(0).normal(0, 0.5, noisy[..., :-3].shape)
+    jittered = footsteps_both(noisy, SK, FPS)
+    assert jittered["moglow"].f_est > 1.6 * clean["moglow"].f_est  # the raw definition's fragility
+    assert abs(jittered["robust"].f_est - clean["robust"].f_est) < 0.15 * clean["robust"].f_est

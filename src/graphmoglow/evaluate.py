@@ -91,7 +91,7 @@ def evaluate_sequences(
     v_tols: Sequence[float] | None = None,
     min_samples: int = 2,
     max_gap: int = 1,
-    contact_cm: float = 3.0,
+    contact_cm: float = 1.0,
     slide_cm_s: float = 20.0,
 ) -> dict:
     """Every metric of one set of sequences against a reference set, as a JSON-ready dict.
@@ -259,7 +259,7 @@ def add_evaluate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--v-step", type=float, default=1.0, help="footstep tolerance step, cm/s (1)")
     p.add_argument("--min-samples", type=int, default=2, help="robust footsteps: shortest step in speed samples (2)")
     p.add_argument("--max-gap", type=int, default=1, help="robust footsteps: longest gap closed, samples (1)")
-    p.add_argument("--contact-cm", type=float, default=3.0, help="foot skating: contact height above the lowest heel (3 cm)")
+    p.add_argument("--contact-cm", type=float, default=1.0, help="foot skating: contact height above the lowest heel (1 cm)")
     p.add_argument("--slide-cm-s", type=float, default=20.0, help="foot skating: sliding speed (20 cm/s)")
 
 

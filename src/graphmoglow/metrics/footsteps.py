@@ -30,9 +30,14 @@ Definitions (all in world space, cm, seconds):
   lasts a single sample above v_tol, which happens at tolerances past the curve's peak anyway.
 * Foot skating: a heel is in contact over the interval (t, t+1) when its height (y) at both
   frames is below the sequence's lowest heel height (over all heels and frames) plus
-  ``contact_cm`` (default 3 cm).  We report the mean horizontal heel speed over contact
-  intervals (cm/s) and the fraction of contact intervals whose speed exceeds ``slide_cm_s``
-  (default 20 cm/s, i.e. 1 cm per frame at 20 fps, above the stance jitter of good capture).
+  ``contact_cm`` (default 1 cm).  We report the mean and median horizontal heel speed over
+  contact intervals (cm/s) and the fraction of contact intervals whose speed exceeds
+  ``slide_cm_s`` (default 20 cm/s, i.e. 1 cm per frame at 20 fps, above the stance jitter of
+  good capture).  The heel joint (the ankle on Bandai) passes close to its lowest height at
+  heel strike while still moving, so even real motion is not free of "skating" by this
+  measure: on the Bandai test set (51 clips, first 100 frames) the ground truth gives a mean
+  of 22.8 cm/s (median 4.5) with 21 % of contact intervals above 20 cm/s at 1 cm, and 49 cm/s
+  (35 %) at 3 cm.  Compare models with the ground-truth row, not with zero.
 """
 
 from __future__ import annotations
@@ -226,13 +231,13 @@ def foot_skating(
     clips: np.ndarray | Sequence[np.ndarray],
     skeleton: Skeleton,
     fps: float,
-    contact_cm: float = 3.0,
+    contact_cm: float = 1.0,
     slide_cm_s: float = 20.0,
 ) -> dict:
     """Heel speed while in contact with the ground (see the module docstring).
 
-    Returns ``{"mean_speed_cm_s", "sliding_fraction", "contact_fraction", "contact_cm",
-    "slide_cm_s"}``; the speed and sliding fraction are None if no heel was ever in contact.
+    Returns ``{"mean_speed_cm_s", "median_speed_cm_s", "sliding_fraction", "contact_fraction",
+    "contact_cm", "slide_cm_s"}``; speeds and sliding fraction are None without any contact.
     """
     speeds, contact_all = [], []
     for clip in _as_sequences(clips):
@@ -247,6 +252,7 @@ def foot_skating(
     frac_contact = float(np.concatenate(contact_all).mean()) if contact_all else 0.0
     return {
         "mean_speed_cm_s": float(in_contact.mean()) if in_contact.size else None,
+        "median_speed_cm_s": float(np.median(in_contact)) if in_contact.size else None,
         "sliding_fraction": float((in_contact > slide_cm_s).mean()) if in_contact.size else None,
         "contact_fraction": frac_contact,
         "contact_cm": float(contact_cm),
