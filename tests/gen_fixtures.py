@@ -1,0 +1,32 @@
+"""Tiny MG / SMG / STMG flows for the generation and reconstruction tests (seconds, untrained but not trivial).
+
+ActNorm is initialised from synthetic walking data so that the flows map to sensible scales.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from graphmoglow import skeleton as sk
+from graphmoglow.models import ModelConfig, build_model
+
+from motion_fixtures import walking_clips
+
+
+def tiny_model(kind: str = "mg", history: int = 4, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    data = walking_clips(8, 16, rng)
+    flat = data.reshape(-1, data.shape[-1])
+    cfg = ModelConfig(model=kind, steps=2, hidden=8, lstm_layers=1, history=history, gcn_features=4,
+                      gcn_layers=1, stgcn_features=4, stgcn_layers=1, temporal_kernel=3, history_dropout=0.0)
+    torch.manual_seed(seed)
+    model = build_model(cfg, sk.BANDAI21, flat.mean(0), flat.std(0) + 1e-3)
+    model.data_init(torch.from_numpy(data))
+    # The couplings' last layers start at zero (identity flow, history ignored); nudge every
+    # parameter so that the conditioning matters, as it does in a trained model.
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    model.eval()
+    return model, data

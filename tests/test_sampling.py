@@ -1,0 +1,115 @@
+"""Tests for graphmoglow.sampling: batched generation, determinism, masks, seeds, sequence files."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from graphmoglow.errors import GraphMoGlowError
+from graphmoglow.sampling import cut_seeds, generate, load_sequence, save_sequence
+
+from gen_fixtures import tiny_model
+from motion_fixtures import walking_clips
+
+
+@pytest.mark.parametrize("kind", ["mg", "smg", "stmg"])
+def test_generate_shapes_seed_and_controls(kind, rng):
+    model, data = tiny_model(kind)
+    h = model.history
+    seeds = data[:3, :h]
+    controls = data[:3, h : h + 6, -3:]
+    out = generate(model, seeds, controls, frames=6, samples=2, seed=5)
+    assert out["clips"].shape == (6, h + 6, 66) and out["clips"].dtype == np.float32
+    assert np.isfinite(out["clips"]).all()
+    assert out["seed_index"].tolist() == [0, 0, 1, 1, 2, 2]
+    assert np.array_equal(out["clips"][:, :h], seeds[out["seed_index"]])  # real seed frames kept
+    assert np.array_equal(out["clips"][:, h:, -3:], controls[out["seed_index"]])
+    assert out["generated"][:, h:].all() and not out["generated"][:, :h].any()
+    again = generate(model, seeds, controls, frames=6, samples=2, seed=5)
+    assert np.array_equal(out["clips"], again["clips"])  # same seed, same output
+    other = generate(model, seeds, controls, frames=6, samples=2, seed=6)
+    assert not np.allclose(out["clips"][:, h:], other["clips"][:, h:])
+    # two samples of the same seed differ
+    assert not np.allclose(out["clips"][0, h:], out["clips"][1, h:])
+
+
+def test_generate_matches_step_by_step_and_temperature(rng):
+    model, data = tiny_model("mg")
+    h = model.history
+    seeds, controls = data[:2, :h], data[:2, h : h + 3, -3:]
+    out = generate(model, seeds, controls, frames=3, seed=1, temperature=0.0)
+    # temperature 0 = the flow's mode path: identical whatever the seed
+    out2 = generate(model, seeds, controls, frames=3, seed=99, temperature=0.0)
+    assert np.array_equal(out["clips"], out2["clips"])
+    # reproduce the first generated frame by hand
+    with torch.no_grad():
+        state = model.initial_state(2)
+        pose, _ = model.sample_step(torch.from_numpy(seeds), torch.from_numpy(controls[:, 0]), state, 1.0, None,
+                                    torch.zeros(2, 63))
+    np.testing.assert_allclose(out["clips"][:, h, :63], pose.numpy(), rtol=1e-5, atol=1e-5)
+
+
+def test_hidden_seed_markers_do_not_leak(rng):
+    model, data = tiny_model("smg")
+    h = model.history
+    seeds, controls = data[:2, :h].copy(), data[:2, h : h + 4, -3:]
+    mask = np.zeros((2, h, 21), bool)
+    mask[:, :, [18, 19, 20]] = True
+    a = generate(model, seeds, controls, frames=4, mask=mask, seed=3)
+    changed = seeds.copy()
+    changed[:, :, 18 * 3 : 21 * 3] += 50.0  # move the hidden arm far away
+    b = generate(model, changed, controls, frames=4, mask=mask, seed=3)
+    assert np.array_equal(a["clips"][:, h:], b["clips"][:, h:])
+    assert a["mask"][:, :h, 18:21].all() and not a["mask"][:, h:].any()
+    c = generate(model, changed, controls, frames=4, seed=3)  # unmasked: the arm matters
+    assert not np.allclose(c["clips"][:, h:], b["clips"][:, h:])
+    with pytest.raises(GraphMoGlowError, match="mask has shape"):
+        generate(model, seeds, controls, frames=4, mask=mask[:, :2])
+
+
+def test_cut_seeds_windows_skips_and_reuse(rng):
+    clips = [walking_clips(1, n, rng)[0] for n in (5, 30, 12, 25)]
+    s = cut_seeds(clips, 12, None, np.zeros((4, 3)), ["a", "b", "c", "d"])
+    # windows: first of b, c, d, then second of b, d
+    assert [(n, int(st)) for n, st in zip(s.names, s.start)] == [("b", 0), ("c", 0), ("d", 0), ("b", 12), ("d", 12)]
+    assert s.report["clips_too_short"] == 1 and s.report["seeds_reused"] == 0
+    assert np.array_equal(s.windows[3], clips[1][12:24])
+    more = cut_seeds(clips, 12, 7)
+    assert more.report["seeds_reused"] == 2 and more.names[5] == "1"
+    with pytest.raises(GraphMoGlowError, match="no clip has the 40 frames"):
+        cut_seeds(clips, 40, None, source="x")
+
+
+def test_origin_of_later_windows_follows_the_clip(rng):
+    from graphmoglow.features import to_world
+
+    clip = walking_clips(1, 24, rng, turn=0.1)[0]
+    s = cut_seeds([clip], 12, None, np.array([[10.0, -5.0, 0.3]]))
+    whole = to_world(clip[None].astype(np.float64), np.array([[10.0, -5.0, 0.3]]))[0]
+    part = to_world(s.windows[1:2].astype(np.float64), s.origin[1:2])[0]
+    np.testing.assert_allclose(part, whole[12:24], atol=1e-3)
+
+
+def test_sequence_file_round_trip(tmp_path, rng):
+    clips = walking_clips(2, 7, rng)
+    mask = np.zeros((2, 7, 21), bool)
+    mask[1, 2, 3] = True
+    gen = np.zeros((2, 7), bool)
+    gen[:, 4:] = True
+    path = tmp_path / "s.npz"
+    save_sequence(path, clips, mask, gen, np.array([0, 0]), {"fps": 30.0, "seed": 1}, ground_truth=clips)
+    seq = load_sequence(path)
+    assert np.array_equal(seq.clips, clips) and np.array_equal(seq.mask, mask)
+    assert seq.fps == 30.0 and seq.header["seed"] == 1 and seq.ground_truth is not None
+    plain = tmp_path / "p.npz"
+    c = clips.copy()
+    c[0, 1, :3] = np.nan
+    np.savez(plain, clips=c)
+    seq = load_sequence(plain)
+    assert seq.mask[0, 1, 0] and seq.mask.sum() == 1 and seq.header == {}
+    with pytest.raises(ValueError):
+        save_sequence(path, clips, mask[:, :3], gen, np.array([0, 0]), {})
+    assert json.loads(str(np.load(path)["header"]))["fps"] == 30.0  # old file intact
