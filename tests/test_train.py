@@ -1,0 +1,157 @@
+"""`graphmoglow train`: tiny runs of every model, exact resume (also after kill -9),
+checkpoint validation, NaN stop, configuration overrides.  Data: a random-walk fixture."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from graphmoglow import skeleton as sk
+from graphmoglow.cli import main
+from graphmoglow.errors import GraphMoGlowError
+from graphmoglow.train import load_checkpoint, resolve_config, train
+
+SKEL = sk.get("bandai21")
+D = SKEL.pose_dim + 3
+
+
+def make_prepared(d: Path, n_train: int = 24, n_val: int = 6, window: int = 16, seed: int = 0) -> Path:
+    """A prepared folder of random-walk windows around zero (so mirroring stays in range)."""
+    rng = np.random.default_rng(seed)
+
+    def clips(n):
+        return np.cumsum(rng.normal(size=(n, window, D)) * 0.5, axis=1).astype(np.float32)
+
+    tr, va = clips(n_train), clips(n_val)
+    d.mkdir(parents=True, exist_ok=True)
+    np.savez(d / "train.npz", clips=tr)
+    np.savez(d / "val.npz", clips=va)
+    flat = tr.reshape(-1, D)
+    meta = {"skeleton": SKEL.to_dict(), "mean": flat.mean(0).tolist(), "std": flat.std(0).tolist(),
+            "fps": 20, "units": "cm", "window": window, "version": 1}
+    (d / "meta.json").write_text(json.dumps(meta))
+    return d
+
+
+@pytest.fixture
+def data(tmp_path) -> Path:
+    return make_prepared(tmp_path / "data")
+
+
+def _losses(run: Path) -> list[tuple[str, str, str]]:
+    with open(run / "log.csv", newline="") as f:
+        return [(r["step"], r["train_nll"], r["val_nll"]) for r in csv.DictReader(f)]
+
+
+def _run(model, data, out, steps, resume=False, **sets):
+    mc, tc = resolve_config(model, "tiny", sets=[f"{k}={v}" for k, v in sets.items()], steps=steps)
+    return train(mc, tc, data, out, resume=resume, device="cpu", progress=False)
+
+
+@pytest.mark.parametrize("model", ["mg", "smg", "stmg"])
+def test_tiny_training_all_models_and_checkpoint_roundtrip(model, data, tmp_path):
+    res = _run(model, data, tmp_path / "run", 6)
+    rows = _losses(tmp_path / "run")
+    assert [r[0] for r in rows] == [str(s) for s in range(1, 7)]
+    assert all(np.isfinite(float(r[1])) for r in rows)
+    m, info = load_checkpoint(tmp_path / "run" / "last.pt")
+    assert info["step"] == 6 and info["model_config"]["model"] == model
+    assert info["skeleton"]["names"] == list(SKEL.names) and info["data"]["n_train"] == 24
+    val = torch.from_numpy(np.load(data / "val.npz")["clips"])
+    with torch.no_grad():
+        nll = -float(m.log_prob(val).double().mean()) / m.pose_dim
+    assert abs(nll - float(rows[-1][2])) < 1e-5  # same value the run logged at step 6
+    assert res["best_val_nll"] <= float(rows[-1][2]) + 1e-6
+
+
+def test_resume_is_exact(data, tmp_path):
+    _run("stmg", data, tmp_path / "full", 6)
+    _run("stmg", data, tmp_path / "part", 3)
+    _run("stmg", data, tmp_path / "part", 6, resume=True)
+    assert _losses(tmp_path / "full") == _losses(tmp_path / "part")
+
+
+def test_resume_after_kill_9(data, tmp_path):
+    run = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "graphmoglow", "train", "--data", str(data), "--model", "mg", "--preset", "tiny",
+           "--steps", "100000", "--out", str(run), "--device", "cpu", "--no-progress", "--set", "ckpt_every=2"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 60
+        while time.time() < deadline and proc.poll() is None:
+            if (run / "last.pt").exists() and len(_losses(run)) >= 8:
+                break
+            time.sleep(0.2)
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait()
+    _, info = load_checkpoint(run / "last.pt")  # the checkpoint survived the kill intact
+    target = info["step"] + 3
+    mc, tc = resolve_config("mg", "tiny", sets=["ckpt_every=2"], steps=target)
+    train(mc, tc, data, run, resume=True, device="cpu", progress=False)
+    train(mc, tc, data, tmp_path / "ref", device="cpu", progress=False)
+    assert _losses(run) == _losses(tmp_path / "ref")
+
+
+def test_load_checkpoint_rejects_foreign_and_mismatched_files(data, tmp_path):
+    _run("smg", data, tmp_path / "run", 3)
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint")
+    with pytest.raises(GraphMoGlowError, match="not a graphmoglow checkpoint"):
+        load_checkpoint(junk)
+    other = tmp_path / "other.pt"
+    torch.save({"model": {}}, other)
+    with pytest.raises(GraphMoGlowError, match="not a graphmoglow checkpoint"):
+        load_checkpoint(other)
+    ckpt = torch.load(tmp_path / "run" / "last.pt", weights_only=True)
+    ckpt["model_config"]["hidden"] = 5
+    torch.save(ckpt, tmp_path / "bad.pt")
+    with pytest.raises(GraphMoGlowError, match="does not match"):
+        load_checkpoint(tmp_path / "bad.pt")
+
+
+def test_nan_loss_stops_and_keeps_last_checkpoint(data, tmp_path):
+    run = tmp_path / "run"
+    _run("mg", data, run, 3)
+    before = (run / "last.pt").read_bytes()
+    clips = np.load(data / "train.npz")["clips"]
+    clips[:] = np.nan
+    np.savez(data / "train.npz", clips=clips)
+    with pytest.raises(GraphMoGlowError, match=r"loss is nan at step 4.*step 3\), intact"):
+        _run("mg", data, run, 6, resume=True)
+    assert (run / "last.pt").read_bytes() == before
+
+
+def test_config_overrides_and_cli_errors(data, tmp_path, capsys):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[model]\nhidden = 12\n[train]\nlr = 0.002\n")
+    mc, tc = resolve_config("mg", "tiny", str(cfg), ["steps=7", "model.steps=3", "mask_fill=mean"])
+    assert (mc.hidden, tc.lr, tc.steps, mc.steps, mc.mask_fill) == (12, 0.002, 7, 3, "mean")
+    js = tmp_path / "c.json"
+    js.write_text('{"hidden": 10, "batch_size": 2}')
+    mc, tc = resolve_config("stmg", "paper", str(js))
+    assert (mc.hidden, tc.batch_size, mc.steps, tc.steps) == (10, 2, 16, 80_000)
+    with pytest.raises(GraphMoGlowError, match="unknown setting"):
+        resolve_config("mg", "tiny", sets=["nonsense=1"])
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"hidden": ,}')
+    with pytest.raises(GraphMoGlowError, match=r"bad.json:1"):
+        resolve_config("mg", "tiny", str(bad))
+    assert main(["train", "--data", str(tmp_path / "nowhere"), "--model", "mg", "--preset", "tiny",
+                 "--out", str(tmp_path / "r")]) == 2
+    assert "meta.json" in capsys.readouterr().err
+    _run("mg", data, tmp_path / "r2", 2)
+    with pytest.raises(GraphMoGlowError, match="different model config"):
+        _run("mg", data, tmp_path / "r2", 4, resume=True, hidden=9)
+    with pytest.raises(GraphMoGlowError, match="already holds a run"):
+        _run("mg", data, tmp_path / "r2", 4)
