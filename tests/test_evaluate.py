@@ -76,6 +76,8 @@ def test_evaluate_generation_uses_generated_frames_only(rng):
     assert res["frames"] == "generated" and res["mean_sequence_frames"] == 30
     assert np.isfinite(res["bones"]["rmse_cm"])
     assert res["diversity"]["n_pairs"] == 1 and res["diversity"]["mean_pairwise_cm"] > 0
+    assert "lengths differ" in res["notes"][0]  # 30 generated frames vs 40-frame references
+    assert evaluate_sequences(ref, ref, SK, FPS)["notes"] == []
 
 
 def test_evaluate_command_generation_and_plot(tmp_path, rng, capsys):

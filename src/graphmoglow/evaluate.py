@@ -174,6 +174,14 @@ def evaluate_sequences(
         "foot_skating": foot_skating(ref, skeleton, fps, **sk_kw),
         "bone_length_cm": {skeleton.names[c]: float(v) for (_, c), v in zip(skeleton.bones, target)},
     }
+    g_len, r_len = result["mean_sequence_frames"], result["reference"]["mean_sequence_frames"]
+    result["notes"] = []
+    if abs(g_len - r_len) > 0.05 * r_len:
+        # Footsteps are counted per sequence: longer sequences hold more of them.
+        result["notes"].append(
+            f"sequence lengths differ (generated {g_len:.0f} vs reference {r_len:.0f} frames on average): "
+            "footstep counts are per sequence and not comparable as they stand"
+        )
     return result
 
 
