@@ -30,3 +30,30 @@ def tiny_model(kind: str = "mg", history: int = 4, seed: int = 0):
             p.add_(0.05 * torch.randn_like(p))
     model.eval()
     return model, data
+
+
+def write_checkpoint(path, model, fps: float = 20.0) -> None:
+    """A checkpoint as `graphmoglow train` writes it, for the command-line tests."""
+    from graphmoglow.train import TrainConfig, save_checkpoint
+
+    save_checkpoint(path, model, TrainConfig(), 0, None, None, float("nan"), {"fps": fps}, 0.0)
+
+
+def write_prepared(root, clips_by_split: dict, mean, std, fps: float = 20.0, window: int = 16) -> None:
+    """A prepared data folder (docs/CONTRACTS.md) from lists of full clips per split."""
+    import json
+    from pathlib import Path
+
+    from graphmoglow.atomic import save_npz
+    from graphmoglow.data import SplitArrays
+
+    root = Path(root)
+    root.mkdir(parents=True, exist_ok=True)
+    for split in ("train", "val", "test"):
+        clips = clips_by_split.get(split, clips_by_split["test"])
+        arrays = SplitArrays.build(list(clips), [f"{split}{i}" for i in range(len(clips))],
+                                   [np.zeros(3)] * len(clips), window, 0.5)
+        save_npz(root / f"{split}.npz", **arrays.arrays())
+    meta = {"skeleton": sk.BANDAI21.to_dict(), "fps": fps, "units": "cm", "window": window, "overlap": 0.5,
+            "mean": list(map(float, mean)), "std": list(map(float, std)), "splits": {}, "version": 1}
+    (root / "meta.json").write_text(json.dumps(meta))

@@ -77,3 +77,46 @@ def test_errors():
         reconstruct(model, holey, mask)
     with pytest.raises(GraphMoGlowError, match="unknown procedure"):
         reconstruct(model, clips, mask, procedure="magic")
+
+
+def test_reconstruct_command_npz_and_bvh(tmp_path, capsys):
+    from gen_fixtures import write_checkpoint
+
+    from graphmoglow.cli import main
+    from graphmoglow.sampling import load_sequence, save_sequence
+
+    model, data = tiny_model("mg")
+    ckpt = tmp_path / "m.pt"
+    write_checkpoint(ckpt, model)
+    src = tmp_path / "in.npz"
+    clips = data[:3]
+    save_sequence(src, clips, np.zeros((3, 16, 21), bool), np.zeros((3, 16), bool), np.arange(3),
+                  {"skeleton": sk.BANDAI21.to_dict(), "fps": 20.0})
+    out = tmp_path / "r.npz"
+    assert main(["reconstruct", "--checkpoint", str(ckpt), "--input", str(src), "--mask", "left_leg",
+                 "--samples", "3", "--out", str(out)]) == 0
+    assert "hidden-marker error" in capsys.readouterr().out
+    seq = load_sequence(out)
+    assert seq.clips.shape == clips.shape and np.array_equal(seq.ground_truth, clips)
+    assert seq.mask[:, : model.history, 2:5].all() and seq.mask.sum() == 3 * model.history * 3
+    changed = np.abs(seq.clips - clips).reshape(-1, 66)[:, :63].reshape(3, 16, 21, 3).sum(-1) > 0
+    assert not (changed & ~seq.mask).any()  # only the masked joints changed
+    assert seq.header["hidden_marker_error_cm"] > 0
+    # NaN input
+    holey = tmp_path / "nan.npz"
+    c = clips.copy()
+    c[:, 11, 3 * 19 : 3 * 20] = np.nan
+    np.savez(holey, clips=c)
+    assert main(["reconstruct", "--checkpoint", str(ckpt), "--input", str(holey), "--out", str(out)]) == 2
+    assert "pass --missing-from-input" in capsys.readouterr().err
+    assert main(["reconstruct", "--checkpoint", str(ckpt), "--input", str(holey), "--missing-from-input",
+                 "--out", str(out)]) == 0
+    seq = load_sequence(out)
+    assert np.isfinite(seq.clips).all() and seq.mask.sum() == 3 and seq.ground_truth is None
+    # BVH input (written by export)
+    bvh = tmp_path / "in.bvh"
+    assert main(["export", str(src), "--bvh", str(bvh)]) == 0
+    assert main(["reconstruct", "--checkpoint", str(ckpt), "--input", str(bvh), "--mask", "Head",
+                 "--procedure", "paper", "--out", str(out)]) == 0
+    seq = load_sequence(out)
+    assert seq.clips.shape[0] == 1 and seq.clips.shape[1] >= 14 and np.isfinite(seq.clips).all()

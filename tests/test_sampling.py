@@ -113,3 +113,44 @@ def test_sequence_file_round_trip(tmp_path, rng):
     with pytest.raises(ValueError):
         save_sequence(path, clips, mask[:, :3], gen, np.array([0, 0]), {})
     assert json.loads(str(np.load(path)["header"]))["fps"] == 30.0  # old file intact
+
+
+def test_generate_command(tmp_path, rng, capsys):
+    from gen_fixtures import write_checkpoint, write_prepared
+
+    from graphmoglow.cli import main
+
+    model, data = tiny_model("stmg")
+    ckpt = tmp_path / "m.pt"
+    write_checkpoint(ckpt, model)
+    clips = [walking_clips(1, n, rng)[0] for n in (8, 20, 30)]
+    flat = np.concatenate(clips)
+    write_prepared(tmp_path / "prep", {"test": clips}, flat.mean(0), flat.std(0) + 1e-3)
+    out = tmp_path / "g.npz"
+    args = ["generate", "--checkpoint", str(ckpt), "--data", str(tmp_path / "prep"), "--frames", "12",
+            "--samples", "2", "--mask", "random4", "--seed", "3", "--out", str(out)]
+    assert main(args) == 0
+    msg = capsys.readouterr().out
+    assert "clips too short: 1 of 3" in msg and "4 sequences x 12 frames (2 seeds x 2 samples)" in msg
+    seq = load_sequence(out)
+    h = model.history
+    assert seq.clips.shape == (4, h + 12, 66) and np.isfinite(seq.clips).all()
+    assert (seq.mask[:, :h].sum(-1) == 4).all() and not seq.mask[:, h:].any()
+    assert seq.ground_truth is not None and np.array_equal(seq.ground_truth[:, :h], seq.clips[:, :h])
+    assert seq.header["seed"] == 3 and seq.header["mask_fill"] == "zero" and seq.header["skeleton"]["name"] == "bandai21"
+    assert seq.header["seeds"]["clips_too_short"] == 1
+    first = seq.clips.copy()
+    assert main(args) == 0
+    assert np.array_equal(load_sequence(out).clips, first)  # same seed, same output
+    circ = tmp_path / "c.npz"
+    assert main(["generate", "--checkpoint", str(ckpt), "--data", str(tmp_path / "prep"), "--frames", "40",
+                 "--control", "circle:200", "--out", str(circ)]) == 0
+    seq = load_sequence(circ)
+    assert seq.clips.shape == (3, h + 40, 66) and seq.ground_truth is None  # synthetic: every clip seeds once
+    np.testing.assert_allclose(seq.clips[:, h + 1 :, -1], 140 / 20 / 200, rtol=1e-3)
+    assert main(["generate", "--checkpoint", str(ckpt), "--data", str(tmp_path / "prep"), "--frames", "400",
+                 "--out", str(tmp_path / "x.npz")]) == 2
+    assert "no clip has the" in capsys.readouterr().err
+    assert main(["generate", "--checkpoint", str(ckpt), "--data", str(tmp_path / "prep"), "--mask", "tail",
+                 "--out", str(tmp_path / "x.npz")]) == 2
+    assert "unknown group or joint 'tail'" in capsys.readouterr().err

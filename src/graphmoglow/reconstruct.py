@@ -277,7 +277,7 @@ def reconstruct_command(args: argparse.Namespace) -> int:
 
     model, info = load_checkpoint(args.checkpoint, map_location="cpu")
     skeleton = Skeleton.from_dict(info["skeleton"])
-    meta = info.get("data_meta") or info.get("meta") or {}
+    meta = info.get("data") or {}
     fps = float(meta.get("fps", 20.0))
     clips, origin, in_header = read_input(args.input, skeleton, fps)
     n, t_len, d = clips.shape

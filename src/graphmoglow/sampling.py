@@ -257,18 +257,21 @@ def cut_seeds(
     origins: np.ndarray | None = None,
     names: list[str] | None = None,
     source: str = "",
+    stride: int | None = None,
 ) -> SeedSet:
-    """Non-overlapping windows of `length` frames: the first window of every long-enough clip,
-    then every clip's second window, and so on, until `n_seeds` (all windows if None).
+    """Windows of `length` frames starting every `stride` frames (default `length`: no
+    overlap): the first window of every long-enough clip, then every clip's second window,
+    and so on, until `n_seeds` (all windows if None).
 
     Clips shorter than `length` are skipped (counted in the report).  If more seeds are
     asked for than there are windows, windows are reused in the same order (their samples
     still differ: every row draws its own latents); the report says how many.
     """
     order: list[tuple[int, int]] = []
-    per_clip = [len(c) // length for c in clips]
+    stride = length if stride is None else int(stride)
+    per_clip = [(len(c) - length) // stride + 1 if len(c) >= length else 0 for c in clips]
     for k in range(max(per_clip, default=0)):
-        order.extend((i, k * length) for i, n in enumerate(per_clip) if n > k)
+        order.extend((i, k * stride) for i, n in enumerate(per_clip) if n > k)
     skipped = sum(1 for n in per_clip if n == 0)
     if not order:
         longest = max((len(c) for c in clips), default=0)
@@ -358,9 +361,10 @@ def generate_command(args: argparse.Namespace) -> int:
     model, info = load_checkpoint(args.checkpoint, map_location=args.device)
     model = model.to(args.device)
     skeleton = Skeleton.from_dict(info["skeleton"])
-    meta = info.get("data_meta") or info.get("meta") or {}
+    meta = info.get("data") or {}
     fps = float(meta.get("fps", 20.0))
     h = int(model.history)
+    setting = masks_mod.parse_mask(args.mask, skeleton, args.gaps)  # fail fast on a bad option
     use_data_control = args.control == "data"
     length = h + args.frames if use_data_control else h
 
@@ -385,7 +389,9 @@ def generate_command(args: argparse.Namespace) -> int:
         source = args.seed_file
     if clips and clips[0].shape[-1] != 3 * skeleton.n_joints + 3:
         raise GraphMoGlowError(f"{source}: {clips[0].shape[-1]} channels, the checkpoint expects {3 * skeleton.n_joints + 3}")
-    seeds = cut_seeds(clips, length, args.seeds, origins, names, source)
+    # Synthetic controls need only the H seed frames, but seeds stay as far apart as with
+    # data control so that both settings draw from the same places.
+    seeds = cut_seeds(clips, length, args.seeds, origins, names, source, stride=h + args.frames)
     s = len(seeds.windows)
     if use_data_control:
         control = seeds.windows[:, h:, -3:]
@@ -394,7 +400,6 @@ def generate_command(args: argparse.Namespace) -> int:
         control = np.broadcast_to(make_control(args.control, args.frames, fps), (s, args.frames, 3))
         ground_truth = None
 
-    setting = masks_mod.parse_mask(args.mask, skeleton, args.gaps)
     b = s * args.samples
     mask = setting.build(b, h, skeleton.n_joints, seed=args.seed, default_span=(0, h))
 
