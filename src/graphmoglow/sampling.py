@@ -332,8 +332,11 @@ def add_generate_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mask", default="none",
                    help="markers hidden in the seed history: none | right_arm | left_leg | "
                         "right_arm+left_leg | randomK (random4) | JOINT,JOINT,...  Hidden markers are zeroed "
-                        "and passed as history_mask; the model replaces them as its mask_fill config "
-                        "says (its header records which) before they condition anything")
+                        "and passed as history_mask; the model then replaces them as its mask_fill config "
+                        "says before they condition anything: 'zero' (default) = 0 cm in the root frame of "
+                        "their frame (the paper's protocol: the markers simply read as absent, at the root), "
+                        "'mean' = the training mean (0 after the model's standardisation).  The output "
+                        "header records which")
     p.add_argument("--gaps", default=None,
                    help="frames of the seed the mask applies to: START:END[,...] or random:RATE:MEANLEN "
                         "(default: all seed frames)")
