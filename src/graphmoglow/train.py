@@ -97,11 +97,14 @@ class TrainConfig:
 #: (history dropout 0.95 = MoGlow's locomotion configuration).  ``cpu``: see docs below.
 PRESETS: dict[str, tuple[dict, dict]] = {
     "paper": ({}, {}),
-    # Chosen from timing runs on the shared 2-core machine (see the module's report): the
-    # largest K / hidden size whose s/step lets one model reach a useful NLL within 30 min.
+    # Sized from short timing runs on the shared 2-core machine (benchmarks/bench_train.py,
+    # batch 32, 70 targets): MG at K=8 / hidden 128 took 1.5 s/step at best (9 s under the
+    # other engineers' load), STMG with 2 ST-GCN blocks ~7 s, so STMG keeps one block.
+    # 1000 steps x ~1.5 s = ~25 min uncontended; the lead should re-time before a long run.
     "cpu": (
-        {"steps": 8, "hidden": 128, "gcn_features": 8, "stgcn_features": 8, "history_dropout": 0.7},
-        {"steps": 3000, "batch_size": 32, "warmup": 200, "eval_every": 250, "ckpt_every": 250,
+        {"steps": 8, "hidden": 128, "gcn_features": 8, "stgcn_features": 8, "stgcn_layers": 1,
+         "history_dropout": 0.7},
+        {"steps": 1000, "batch_size": 32, "warmup": 100, "eval_every": 100, "ckpt_every": 50,
          "log_every": 10, "val_windows": 256},
     ),
     "tiny": (
