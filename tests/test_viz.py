@@ -62,6 +62,7 @@ def test_render_errors(tmp_path, rng, capsys):
     assert "bad.npz: no 'clips' array" in capsys.readouterr().err
 
 
+@pytest.mark.filterwarnings("ignore:Animation was deleted")
 def test_existing_output_survives_failure(tmp_path, rng, monkeypatch):
     src = tmp_path / "seq.npz"
     _write(src, rng)
