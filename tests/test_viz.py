@@ -62,7 +62,6 @@ def test_render_errors(tmp_path, rng, capsys):
     assert "bad.npz: no 'clips' array" in capsys.readouterr().err
 
 
-@pytest.mark.filterwarnings("ignore:Animation was deleted")
 def test_existing_output_survives_failure(tmp_path, rng, monkeypatch):
     src = tmp_path / "seq.npz"
     _write(src, rng)
@@ -74,6 +73,12 @@ def test_existing_output_survives_failure(tmp_path, rng, monkeypatch):
         raise RuntimeError("disk full")
 
     monkeypatch.setattr(anim.FuncAnimation, "save", boom)
-    with pytest.raises(RuntimeError):
-        main(["render", str(src), "--out", str(out)])
+    import gc
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the unrendered animation warns when collected
+        with pytest.raises(RuntimeError):
+            main(["render", str(src), "--out", str(out)])
+        gc.collect()
     assert out.read_bytes() == b"old"
