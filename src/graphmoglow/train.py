@@ -74,6 +74,13 @@ class TrainConfig:
         log_every: steps between CSV rows.
         val_windows: at most this many validation windows (evenly spaced), 0 = all.
         seed: seed of the initialisation, data order, augmentation and dropout.
+        noise_cm: std (cm) of Gaussian noise added to the training poses (0 = off).  The
+            pose has exactly constant channels (the hips' x and z in the root frame are 0
+            by definition of the root), so its density is singular; without noise the
+            graph-layout flows (SMG, STMG), whose 3x3 mixing keeps the hips' degenerate
+            channels inside one node, diverge within two optimiser steps (NLL 1e10 at
+            step 2 on the Bandai set).  0.01 cm is far below capture noise and bounds the
+            density; validation and test data are never noised.
     """
 
     preset: str = "paper"
@@ -91,6 +98,7 @@ class TrainConfig:
     log_every: int = 10
     val_windows: int = 2000
     seed: int = 0
+    noise_cm: float = 0.01
 
 
 #: preset -> (model overrides, train overrides).  ``paper``: the paper's / MoGlow's values
@@ -300,16 +308,21 @@ class WindowBatches:
 
 
 def augment(windows: np.ndarray, idx: np.ndarray, step: int, cfg: TrainConfig, skeleton: Skeleton) -> np.ndarray:
-    """Mirror / reverse each window with p = 0.5, decided by (seed, step, window index)."""
+    """Mirror / reverse each window with p = 0.5 and add the pose noise (`noise_cm`), all
+    decided by (seed, step, window index) so that a resumed run sees the same batches."""
     out = windows.copy()
-    if not (cfg.mirror or cfg.reverse):
+    if not (cfg.mirror or cfg.reverse or cfg.noise_cm > 0):
         return out
+    pose_dim = skeleton.pose_dim
     for b, i in enumerate(idx):
-        u = np.random.default_rng([cfg.seed, step, int(i)]).random(2)
+        rng = np.random.default_rng([cfg.seed, step, int(i)])
+        u = rng.random(2)
         if cfg.mirror and u[0] < 0.5:
             out[b] = features.mirror(out[b], skeleton)
         if cfg.reverse and u[1] < 0.5:
             out[b] = features.reverse(out[b])
+        if cfg.noise_cm > 0:
+            out[b, :, :pose_dim] += rng.normal(0.0, cfg.noise_cm, size=out[b, :, :pose_dim].shape)
     return out
 
 
