@@ -29,3 +29,20 @@ def _seed_torch():
 def needs_shared(path: Path):
     """Skip marker for tests that read the real data in ../shared."""
     return pytest.mark.skipif(not path.exists(), reason=f"real data not found at {path}")
+
+
+@pytest.fixture(scope="session")
+def bandai_prepared(tmp_path_factory) -> Path:
+    """The whole Bandai set prepared with default options (about 7 s on 2 cores), once per
+    session; ``GRAPHMOGLOW_PREPARED`` points at an existing folder instead.  Skips where the
+    real data is absent."""
+    given = os.environ.get("GRAPHMOGLOW_PREPARED")
+    if given:
+        return Path(given)
+    if not BANDAI.exists():
+        pytest.skip(f"real data not found at {BANDAI}")
+    from graphmoglow.prepare import PrepareConfig, prepare
+
+    out = tmp_path_factory.mktemp("bandai") / "prepared"
+    prepare(PrepareConfig(sources=[str(BANDAI)], out=str(out)))
+    return out

@@ -127,17 +127,11 @@ def test_bad_input(rng):
 
 # --- sanity figures on the prepared Bandai set (REFERENCE_NOTES: mean pose 9-18 cm; PCA 5.7 /
 # 11.2 and conditional Gaussian 3.0 / 6.5 for right arm / left leg).  Reads the prepared folder
-# that `graphmoglow prepare` writes; skipped where it does not exist.
-import os  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-from conftest import needs_shared  # noqa: E402
-
-PREPARED = Path(os.environ.get("GRAPHMOGLOW_PREPARED", "/tmp/prep_bandai"))
+# that `graphmoglow prepare` writes (the session fixture `bandai_prepared`).
 
 
-@needs_shared(PREPARED / "test.npz")
-def test_bandai_gap_filling_sanity_figures():
+def test_bandai_gap_filling_sanity_figures(bandai_prepared):
+    PREPARED = bandai_prepared
     from graphmoglow.skeleton import BANDAI21
 
     frames = {s: np.load(PREPARED / f"{s}.npz")["frames"].astype(np.float64) for s in ("train", "val", "test")}

@@ -139,17 +139,11 @@ def test_footstep_foot_skating_contact_speed():
 
 # --- the ground-truth row on the prepared Bandai test set (REFERENCE_NOTES: about 10.5-11.7
 # footsteps per 100-frame sequence, v_tol95 near 9 cm/s, steps 0.24 +- 0.15 s; 0.5 cm of noise
-# doubles the raw count).  Skipped where `graphmoglow prepare` has not written the folder.
-import os  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-from conftest import needs_shared  # noqa: E402
-
-PREPARED = Path(os.environ.get("GRAPHMOGLOW_PREPARED", "/tmp/prep_bandai"))
+# doubles the raw count).  Uses the session fixture `bandai_prepared` (real data).
 
 
-@needs_shared(PREPARED / "test.npz")
-def test_footstep_bandai_ground_truth_and_noise():
+def test_footstep_bandai_ground_truth_and_noise(bandai_prepared):
+    PREPARED = bandai_prepared
     z = np.load(PREPARED / "test.npz")
     starts = np.concatenate([[0], np.cumsum(z["clip_lengths"])[:-1]])
     seqs = np.stack([z["frames"][s : s + 100] for s, n in zip(starts, z["clip_lengths"]) if n >= 100])
