@@ -155,6 +155,8 @@ def reproduce(data_dir: str | Path, preset: str, out: str | Path, steps: int | N
     _log(f"{n} test sequences of {t_len} frames ({json.dumps(seeds.report)})")
 
     future = truth[:, h:]
+    # Rows cut from the same (clip, start) share a history: diversity is measured over them.
+    window_id = seeds.clip * 100_000 + seeds.start
     gt = _cached(cache / "ground_truth.json", lambda: _summary(
         evaluate_sequences(future, future, skel, fps)))
     # Per-content breakdown of the ground truth (walk / turns / run), from Bandai's clip names
@@ -183,23 +185,35 @@ def reproduce(data_dir: str | Path, preset: str, out: str | Path, steps: int | N
 
             def run_generation(model=model, mask_h=mask_h, key=key):
                 _log(f"generate {key}")
+                t_start = time.perf_counter()
                 g = generate(model, truth[:, :h], truth[:, h:, -3:], frames, 1, 1.0,
                              mask_h if mask_h.any() else None, seed)
+                seconds = time.perf_counter() - t_start
                 _save_sequences(cache / f"{key}_gen.npz", g, truth, seeds.origin, ckpts[model_name], skel, fps, spec)
-                return _summary(evaluate_sequences(future, g["clips"], skel, fps, generated=g["generated"]))
+                finite = bool(np.isfinite(g["clips"]).all())
+                return _summary(evaluate_sequences(future, g["clips"], skel, fps, generated=g["generated"],
+                                                   seed_index=window_id)) | {"seconds": seconds, "finite": finite}
 
             entry = {"generation": _cached(cache / f"{key}_gen.json", run_generation)}
             if mask_h.any():
-                for procedure, samples in (("paper", 1), ("fill", candidates)):
-                    def run_recon(model=model, full_mask=full_mask, procedure=procedure, samples=samples, key=key):
-                        _log(f"reconstruct {key} ({procedure}, {samples} candidate(s))")
+                for procedure, samples, combine in (("paper", 1, "best"), ("fill", candidates, "best"),
+                                                    ("fill", candidates, "mean")):
+                    tag = procedure if procedure == "paper" else f"{procedure}_{combine}"
+
+                    def run_recon(model=model, full_mask=full_mask, procedure=procedure, samples=samples,
+                                  combine=combine, key=key, tag=tag):
+                        _log(f"reconstruct {key} ({tag}, {samples} candidate(s))")
+                        t_start = time.perf_counter()
                         rec = reconstruct(model, truth, full_mask, procedure=procedure, samples=samples,
-                                          combine="best", seed=seed)
+                                          combine=combine, seed=seed)
+                        seconds = time.perf_counter() - t_start
                         if procedure == "paper":
                             np.savez_compressed(cache / f"{key}_rec.npz", clips=rec, mask=full_mask, ground_truth=truth)
-                        return _recon_summary(rec, truth, full_mask, h, skel, fps)
+                        changed = _changed_outside_mask(rec, truth, full_mask)
+                        return _recon_summary(rec, truth, full_mask, h, skel, fps) | {
+                            "seconds": seconds, "changed_outside_mask": changed}
 
-                    entry[f"reconstruction_{procedure}"] = _cached(cache / f"{key}_rec_{procedure}.json", run_recon)
+                    entry[f"reconstruction_{tag}"] = _cached(cache / f"{key}_rec_{tag}.json", run_recon)
             results[key] = entry
 
     baselines: dict[str, dict] = {}
@@ -246,6 +260,13 @@ def _recon_summary(rec: np.ndarray, truth: np.ndarray, mask: np.ndarray, h: int,
         "bone_std_cm": r["bones"]["std_cm"],
         "per_joint_cm": r["hidden_marker_error_per_joint_cm"],
     }
+
+
+def _changed_outside_mask(rec: np.ndarray, truth: np.ndarray, mask: np.ndarray) -> int:
+    """Entries (pose values and controls) that differ from the input where nothing was hidden."""
+    m = mask.shape[-1]
+    pose_changed = (rec[..., : 3 * m] != truth[..., : 3 * m]).reshape(*mask.shape, 3) & ~mask[..., None]
+    return int(pose_changed.sum() + (rec[..., 3 * m :] != truth[..., 3 * m :]).sum())
 
 
 def _save_sequences(path: Path, g: dict, truth: np.ndarray, origin: np.ndarray, ckpt: Path, skel, fps: float,
@@ -371,25 +392,30 @@ def _report_text(preset, data_dir, seed_report, gt, contents, results, baselines
         "",
         "Generation: the 100 generated frames. Reconstruction: the 10 history frames after filling the",
         "hidden markers; `paper` = forward generation, then the time-reversed sequence generates the",
-        f"past; `fill` = this package's procedure with best-of-{candidates} candidates chosen by agreement",
-        "with the observed markers. Hidden-marker error = mean per-joint position error of the hidden",
+        f"past; `fill` = this package's procedure with {candidates} candidates per frame, either the one that",
+        "agrees best with the observed markers (`best`) or their mean (`mean`). Hidden-marker error = mean per-joint position error of the hidden",
         "joints against the ground truth (root-local frame). RMSE is against the ground-truth skeleton's",
         "bone lengths; sigma = standard deviation over time.",
         "",
-        "| Miss | Model | gen RMSE | gen sigma | rec RMSE (paper) | rec sigma | hidden err (paper) | hidden err (fill) | rec RMSE (fill) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| Miss | Model | gen RMSE | gen sigma | rec RMSE (paper) | rec sigma (paper) | hidden err (paper) | "
+        "hidden err (fill, best) | rec RMSE (fill, best) | hidden err (fill, mean) | rec RMSE (fill, mean) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    lines.append(f"| - | GT | {_f(gt['bone_rmse_cm'], 3)} | {_f(gt['bone_std_cm'], 3)} | - | - | - | - | - |")
+    lines.append(f"| - | GT | {_f(gt['bone_rmse_cm'], 3)} | {_f(gt['bone_std_cm'], 3)} | - | - | - | - | - | - | - |")
     for label, spec in SETTINGS.items():
         for m in models:
             e = results[f"{m}_{spec}"]
             g = e["generation"]
-            rp, rf = e.get("reconstruction_paper"), e.get("reconstruction_fill")
+            rp, rb, rm = (e.get(f"reconstruction_{k}") for k in ("paper", "fill_best", "fill_mean"))
+
+            def col(r, key, nd=2):
+                return _f(r[key], nd) if r else "-"
+
             lines.append(
                 f"| {label} | {m.upper()} | {_f(g['bone_rmse_cm'], 3)} | {_f(g['bone_std_cm'], 3)} | "
-                f"{_f(rp['bone_rmse_cm'], 3) if rp else '-'} | {_f(rp['bone_std_cm'], 3) if rp else '-'} | "
-                f"{_f(rp['hidden_marker_error_cm']) if rp else '-'} | {_f(rf['hidden_marker_error_cm']) if rf else '-'} | "
-                f"{_f(rf['bone_rmse_cm'], 3) if rf else '-'} |"
+                f"{col(rp, 'bone_rmse_cm', 3)} | {col(rp, 'bone_std_cm', 3)} | {col(rp, 'hidden_marker_error_cm')} | "
+                f"{col(rb, 'hidden_marker_error_cm')} | {col(rb, 'bone_rmse_cm', 3)} | "
+                f"{col(rm, 'hidden_marker_error_cm')} | {col(rm, 'bone_rmse_cm', 3)} |"
             )
     lines += ["", "Baselines on the same hidden history markers (fitted on the training windows):", "",
               "| Miss | baseline | hidden err | rec RMSE | rec sigma |", "|---|---|---|---|---|"]
@@ -399,6 +425,21 @@ def _report_text(preset, data_dir, seed_report, gt, contents, results, baselines
             if r:
                 lines.append(f"| {label} | {b} | {_f(r['hidden_marker_error_cm'])} | {_f(r['bone_rmse_cm'], 3)} | "
                              f"{_f(r['bone_std_cm'], 3)} |")
+    lines += ["", "## Beyond the paper: diversity, timing, integrity", "",
+              "Diversity: mean pairwise distance (cm per joint per frame) between generated sequences that",
+              "share a seed window. Seconds: wall time of generating (or reconstructing) all sequences.",
+              "Changed outside mask: entries of a reconstruction that differ from the input where nothing",
+              "was hidden (must be 0).", "",
+              "| Miss | Model | diversity (cm) | all finite | gen s | rec s (paper) | rec s (fill, best) | changed outside mask |",
+              "|---|---|---|---|---|---|---|---|"]
+    for label, spec in SETTINGS.items():
+        for m in models:
+            e = results[f"{m}_{spec}"]
+            g, rp, rb = e["generation"], e.get("reconstruction_paper"), e.get("reconstruction_fill_best")
+            changed = sum(r["changed_outside_mask"] for k, r in e.items() if k.startswith("reconstruction"))
+            lines.append(f"| {label} | {m.upper()} | {_f(g.get('diversity_cm'))} | {g.get('finite')} | "
+                         f"{_f(g.get('seconds'), 1)} | {_f(rp['seconds'], 1) if rp else '-'} | "
+                         f"{_f(rb['seconds'], 1) if rb else '-'} | {changed if rp else '-'} |")
     lines += ["", "## Figures", ""]
     for key, rel in figures.items():
         lines.append(f"![{key}]({rel})")
