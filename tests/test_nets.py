@@ -80,3 +80,33 @@ def test_stgcn_history_encoder_shape_and_temporal_reach():
     assert g_last[:, 1].abs().sum() > 0 and g_last[:, 0].abs().sum() == 0
     (g_mean,) = torch.autograd.grad(y[:, 21 * 4 :].sum(), x)
     assert g_mean[:, 0].abs().sum() > 0
+
+
+def test_single_step_cell_matches_lstm_and_follows_weight_changes():
+    """The hand-run LSTM step used for sampling equals nn.LSTM, also after the weights change
+    in place (optimiser step) or are loaded (the packed weights must be rebuilt)."""
+    from graphmoglow.nets.recurrent import CouplingNet
+
+    torch.manual_seed(0)
+    net = CouplingNet(nodes=5, in_channels=1, out_channels=2, cond_dim=7, hidden=6, lstm_layers=2).double()
+    with torch.no_grad():
+        net.out.weight.normal_()
+    x1, cond = torch.randn(3, 1, 5, 1, dtype=torch.float64), torch.randn(3, 1, 7, dtype=torch.float64)
+    state = (torch.randn(2, 3, 6, dtype=torch.float64), torch.randn(2, 3, 6, dtype=torch.float64))
+
+    def both():
+        with torch.enable_grad():
+            ref = net(x1, cond, state)  # nn.LSTM path (gradients on)
+        with torch.no_grad():
+            fast = net(x1, cond, state)  # packed single-step path
+        for a, b in zip((ref[0], ref[1], *ref[2]), (fast[0], fast[1], *fast[2])):
+            assert torch.allclose(a, b, atol=1e-12, rtol=0)
+
+    both()
+    with torch.no_grad():
+        for p in net.lstm.parameters():
+            p.add_(0.3 * torch.randn_like(p))
+    both()
+    other = CouplingNet(nodes=5, in_channels=1, out_channels=2, cond_dim=7, hidden=6, lstm_layers=2).double()
+    net.load_state_dict(other.state_dict())
+    both()

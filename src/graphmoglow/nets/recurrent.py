@@ -50,16 +50,59 @@ class CouplingNet(nn.Module):
         nn.init.zeros_(self.out.weight)
         nn.init.zeros_(self.out.bias)
         self.bf16 = False
+        self._step_key: tuple | None = None
+        self._step_weights: list[tuple[torch.Tensor, torch.Tensor]] = []
 
     def forward(self, x1: torch.Tensor, cond: torch.Tensor, state: Optional[LSTMState] = None):
         b, t = x1.shape[:2]
+        dtype = self.out.weight.dtype  # float32 (or float64 in tests), whatever ran inside
+        # One frame without gradients (sampling, step-by-step scoring): nn.LSTM re-packs its
+        # weights on every call, which costs ~3x the arithmetic at T = 1, so run the cell
+        # by hand on weights packed once (`_packed`); same maths, float32 or float64.
+        single = t == 1 and not torch.is_grad_enabled()
         with torch.autocast(x1.device.type, dtype=torch.bfloat16, enabled=self.bf16):
             g = x1 if self.gcn is None else self.gcn(x1)
             inp = torch.cat([g.reshape(b, t, -1), cond.to(g.dtype)], dim=-1)
-            if state is not None:
-                state = (state[0].to(inp.dtype), state[1].to(inp.dtype))
-            h, state = self.lstm(inp, state)
-        dtype = self.out.weight.dtype  # float32 (or float64 in tests), whatever ran inside
+            if not single:
+                if state is not None:
+                    state = (state[0].to(inp.dtype), state[1].to(inp.dtype))
+                h, state = self.lstm(inp, state)
+        if single:
+            h, state = self._cell_step(inp[:, 0].to(dtype), state)
+            h = h[:, None]
         out = self.out(h.to(dtype)).reshape(b, t, self.nodes, 2, self.out_channels)
         # Carry the state in the parameters' dtype, so chaining is dtype-stable under bf16.
         return out[..., 0, :], out[..., 1, :], (state[0].to(dtype), state[1].to(dtype))
+
+    def _packed(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """Per layer ([W_ih | W_hh], b_ih + b_hh), rebuilt whenever a parameter changed
+        (optimiser step, load_state_dict: both bump the tensors' version counters)."""
+        params = list(self.lstm.parameters())
+        key = tuple((p._version, p.data_ptr(), p.dtype) for p in params)
+        if key != self._step_key:
+            with torch.no_grad():
+                self._step_weights = [
+                    (torch.cat([getattr(self.lstm, f"weight_ih_l{k}"), getattr(self.lstm, f"weight_hh_l{k}")], 1),
+                     getattr(self.lstm, f"bias_ih_l{k}") + getattr(self.lstm, f"bias_hh_l{k}"))
+                    for k in range(self.lstm.num_layers)
+                ]
+            self._step_key = key
+        return self._step_weights
+
+    def _cell_step(self, inp: torch.Tensor, state: Optional[LSTMState]) -> tuple[torch.Tensor, LSTMState]:
+        """One time step of the stacked LSTM (PyTorch's gate order i, f, g, o)."""
+        layers = self.lstm.num_layers
+        if state is None:
+            zeros = inp.new_zeros(layers, inp.shape[0], self.lstm.hidden_size)
+            state = (zeros, zeros)
+        h0, c0 = state[0].to(inp.dtype), state[1].to(inp.dtype)
+        hs, cs = [], []
+        x = inp
+        for k, (w, bias) in enumerate(self._packed()):
+            gates = torch.addmm(bias, torch.cat([x, h0[k]], 1), w.t())
+            i, f, g, o = gates.chunk(4, 1)
+            c = torch.sigmoid(f) * c0[k] + torch.sigmoid(i) * torch.tanh(g)
+            x = torch.sigmoid(o) * torch.tanh(c)
+            hs.append(x)
+            cs.append(c)
+        return x, (torch.stack(hs), torch.stack(cs))
