@@ -312,6 +312,9 @@ def _figures(out: Path, models, gt: dict, results: dict, cache: Path, skel, fps:
         fig.savefig(fig_dir / name)
         plt.close(fig)
         figures[f"footsteps {label}"] = f"figures/{name}"
+    curves = _training_curves(out, models, fig_dir / "training_curves.png")
+    if curves:
+        figures["training curves"] = "figures/training_curves.png"
     best = "stmg" if "stmg" in models else list(models)[-1]
     gen = load_sequence(cache / f"{best}_none_gen.npz")
     for i in range(min(3, len(gen.clips))):
@@ -327,6 +330,41 @@ def _figures(out: Path, models, gt: dict, results: dict, cache: Path, skel, fps:
                      title=f"{best.upper()}: right arm hidden in frames 0-{h - 1}, reconstructed (red)")
         figures["strip_rec"] = f"figures/{name}"
     return figures
+
+
+def _training_curves(out: Path, models, path: Path) -> bool:
+    """Train and validation NLL (nats/dim) against step and wall time, from each run's log.csv."""
+    import csv
+
+    import matplotlib.pyplot as plt
+
+    logs = {}
+    for m in models:
+        log = out / "runs" / m / "log.csv"
+        if log.exists():
+            with open(log) as f:
+                logs[m] = list(csv.DictReader(f))
+    if not logs:
+        return False
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.4), dpi=90)
+    for m, rows in logs.items():
+        step = [int(r["step"]) for r in rows]
+        wall = [float(r["wall_s"]) / 60 for r in rows]
+        train = [float(r["train_nll"]) for r in rows]
+        val = [(int(r["step"]), float(r["wall_s"]) / 60, float(r["val_nll"])) for r in rows if r["val_nll"]]
+        line, = axes[0].plot(step, train, lw=1, alpha=0.6, label=f"{m.upper()} train")
+        axes[0].plot([v[0] for v in val], [v[2] for v in val], "o-", color=line.get_color(), label=f"{m.upper()} val")
+        axes[1].plot(wall, train, lw=1, alpha=0.6, color=line.get_color())
+        axes[1].plot([v[1] for v in val], [v[2] for v in val], "o-", color=line.get_color(), label=m.upper())
+    axes[0].set_xlabel("step")
+    axes[1].set_xlabel("wall time (min)")
+    for ax in axes:
+        ax.set_ylabel("NLL (nats / pose dim, cm space)")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return True
 
 
 def _f(x: Any, nd: int = 2) -> str:
