@@ -154,3 +154,20 @@ def test_generate_command(tmp_path, rng, capsys):
     assert main(["generate", "--checkpoint", str(ckpt), "--data", str(tmp_path / "prep"), "--mask", "tail",
                  "--out", str(tmp_path / "x.npz")]) == 2
     assert "unknown group or joint 'tail'" in capsys.readouterr().err
+
+
+def test_prepared_split_takes_skeleton_and_fps_from_meta(tmp_path, rng):
+    """A header-less prepared split reads its skeleton and fps from the folder's meta.json."""
+    import json
+
+    from graphmoglow.sampling import load_sequence
+    from gen_fixtures import write_prepared
+    from motion_fixtures import walking_clips
+
+    clips = walking_clips(3, 30, rng)
+    flat = clips.reshape(-1, 66)
+    write_prepared(tmp_path / "prep", {"test": clips}, flat.mean(0), flat.std(0) + 1e-3, fps=25.0)
+    seq = load_sequence(tmp_path / "prep" / "test.npz")
+    assert seq.skeleton().name == "bandai21" and seq.fps == 25.0
+    (tmp_path / "prep" / "meta.json").write_text(json.dumps({"unrelated": 1}))
+    assert load_sequence(tmp_path / "prep" / "test.npz").skeleton().name == "edinburgh21"

@@ -105,6 +105,19 @@ def save_sequence(
     save_npz(path, **arrays)
 
 
+def _prepared_header(path: Path) -> dict:
+    """Skeleton and fps of a prepared split (``DIR/test.npz`` beside ``DIR/meta.json``), so
+    that header-less prepared files render and export with their own joint names."""
+    meta_path = path.parent / "meta.json"
+    if not meta_path.exists():
+        return {}
+    try:
+        meta = json.loads(meta_path.read_text())
+        return {"skeleton": meta["skeleton"], "fps": float(meta["fps"]), "source": str(meta_path)}
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError):
+        return {}  # not a prepared folder's meta: behave as for any plain npz
+
+
 def load_sequence(path: str | Path) -> SequenceData:
     """Read a sequence file, or any npz with a (N, T, 3M+3) ``clips`` array (MoGlow's files,
     prepared splits): missing fields get neutral defaults (mask from NaNs, nothing generated)."""
@@ -140,6 +153,8 @@ def load_sequence(path: str | Path) -> SequenceData:
                 header = json.loads(str(z["header"]))
             except json.JSONDecodeError as e:
                 raise InputFileError(path, f"header is not JSON ({e})") from None
+    if not header:
+        header = _prepared_header(path)
     if mask.shape != (n, t, m) or generated.shape != (n, t) or origin.shape != (n, 3):
         raise InputFileError(path, f"mask/generated/origin shapes {mask.shape}/{generated.shape}/{origin.shape} do not match clips {clips.shape}")
     if gt is not None and gt.shape != clips.shape:
