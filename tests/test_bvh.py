@@ -17,7 +17,7 @@ from graphmoglow.io.bvh import (
     resample_times,
     write_bvh,
 )
-from _motion_fixtures import walker
+from bvh_fixtures import walker
 
 # Root: 6 channels, rotation order Z then X (intrinsic); child "b" has only a Y position
 # channel (replacing the OFFSET's y) and one rotation; "c" has no channels; End Site on c.

@@ -9,7 +9,7 @@ from conftest import BANDAI, needs_shared
 from graphmoglow import features as F
 from graphmoglow import skeleton as S
 from graphmoglow.io.bvh import read_bvh
-from _motion_fixtures import walker
+from bvh_fixtures import walker
 
 SKEL = S.BANDAI21
 

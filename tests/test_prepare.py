@@ -12,7 +12,7 @@ from graphmoglow import skeleton as S
 from graphmoglow.cli import main
 from graphmoglow.data import load_prepared
 from graphmoglow.io.bvh import read_bvh, write_bvh
-from _motion_fixtures import walker
+from bvh_fixtures import walker
 
 
 @pytest.fixture

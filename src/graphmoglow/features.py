@@ -3,7 +3,8 @@
 Conventions (used everywhere in the package; see also docs/ARCHITECTURE.md):
 
 * Units: centimetres; time in frames of the data's fps (20 by default).
-* World axes: y up, x/z on the ground (BVH files are converted to this on reading).
+* World axes: y up, x/z on the ground.  The BVH reader expects y-up files (every file in the
+  Bandai and CMU sets is); it does not convert other up axes.
 * Root: the hips projected onto the ground (y = 0).  Facing angle ``theta``: the heading of
   the body about +y, from the hips and shoulders (smoothed).  ``theta = 0`` faces world +z.
 * Root frame: axes (x, y, z) = (character's left, up, forward), right-handed.  A local
