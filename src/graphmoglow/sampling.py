@@ -445,7 +445,11 @@ def generate_command(args: argparse.Namespace) -> int:
         "torch": torch.__version__,
     }
     rep = np.repeat(np.arange(s), args.samples)
-    save_sequence(args.out, out["clips"], out["mask"], out["generated"], out["seed_index"], header,
+    # seed_index names the distinct seed *window*: rows that reuse a window (more seeds asked
+    # for than the data has) share it, so diversity is measured over every sample of a history.
+    _, window_of_seed = np.unique(np.stack([seeds.clip, seeds.start], axis=1), axis=0, return_inverse=True)
+    seed_index = window_of_seed.reshape(-1)[rep].astype(np.int64)
+    save_sequence(args.out, out["clips"], out["mask"], out["generated"], seed_index, header,
                   origin=seeds.origin[rep], ground_truth=ground_truth)
     r = seeds.report
     print(
