@@ -218,26 +218,14 @@ def read_input(path: str | Path, skeleton: Skeleton, fps: float) -> tuple[np.nda
 
     path = Path(path)
     if path.suffix.lower() == ".bvh":
+        # The same reader, joint selection, unit detection and features as `graphmoglow prepare`.
         from . import skeleton as sk
-        from .features import from_world
-        from .io.bvh import guess_scale_to_cm, read_bvh
+        from .prepare import PrepareConfig, read_clips
 
-        motion = read_bvh(path)
-        try:
-            skel = sk.resolve(skeleton.name, motion.names) if skeleton.name in sk.PRESETS else skeleton
-        except GraphMoGlowError as e:
-            raise InputFileError(path, str(e)) from None
-        names = skel.source_names or skel.names
-        missing = [nm for nm in names if nm not in motion.names]
-        if missing:
-            raise InputFileError(path, f"joints of skeleton {skel.name} not in the file: {', '.join(missing)}")
-        world = motion.world_positions(fps=fps)[:, [motion.names.index(nm) for nm in names]]
-        leg = np.linalg.norm(world[0, 1] - world[0, 2]) + np.linalg.norm(world[0, 2] - world[0, 3])
-        world = world * guess_scale_to_cm(float(leg))
-        if len(world) < 2:
-            raise InputFileError(path, "needs at least 2 frames")
-        feats, origin = from_world(world, skel, fps)
-        return feats[None].astype(np.float32), origin[None], {"source": "bvh", "fps": fps}
+        if skeleton.name not in sk.PRESETS:
+            raise InputFileError(path, f"BVH input needs a preset skeleton; the model's is {skeleton.name!r}")
+        (clip,) = read_clips(path, PrepareConfig(sources=[str(path)], out="", skeleton=skeleton.name, fps=fps))
+        return clip.features[None], clip.origin[None], {"source": "bvh", "fps": fps}
     seq = load_sequence(path)
     return seq.clips, seq.origin, seq.header
 
