@@ -247,10 +247,12 @@ def add_reconstruct_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--procedure", choices=PROCEDURES, default="fill",
                    help="fill: forward pass over the observed take + reverse pass (default); paper: generate "
                         "the future from the masked past, reverse it and regenerate the past")
-    p.add_argument("--samples", type=int, default=1, help="candidate poses per frame (default 1)")
-    p.add_argument("--combine", choices=COMBINE, default="best",
-                   help="with --samples > 1: best = the candidate that matches the observed markers of the "
-                        "frame best; mean = average of the candidates (default best)")
+    p.add_argument("--samples", type=int, default=8,
+                   help="candidate poses per frame (default 8; 1 = a single sample, 8x faster)")
+    p.add_argument("--combine", choices=COMBINE, default="mean",
+                   help="with --samples > 1: mean = average of the candidates (default: on the Bandai test set "
+                        "it beat best in all 12 model/mask cases, docs/RESULTS.md); best = the candidate that "
+                        "matches the observed markers of the frame best")
     p.add_argument("--seed", type=int, default=0, help="random seed (latents, random masks)")
     p.add_argument("--out", required=True, help="output sequence file (.npz)")
 
