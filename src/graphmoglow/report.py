@@ -216,6 +216,25 @@ def reproduce(data_dir: str | Path, preset: str, out: str | Path, steps: int | N
                     entry[f"reconstruction_{tag}"] = _cached(cache / f"{key}_rec_{tag}.json", run_recon)
             results[key] = entry
 
+    # Per content (walk / turns / run) with a complete history: the pooled numbers mix gaits
+    # whose footstep curves differ (running has a second peak near 150-200 cm/s).
+    by_content: dict[str, dict[str, dict]] = {}
+    for model_name in loaded:
+        seqs = None
+        for kind in contents:
+            def run_content(kind=kind, model_name=model_name):
+                nonlocal seqs
+                from .sampling import load_sequence
+
+                if seqs is None:
+                    seqs = load_sequence(cache / f"{model_name}_none_gen.npz")
+                rows = [i for i, k in enumerate(kinds) if k == kind]
+                return _summary(evaluate_sequences(future[rows], seqs.clips[rows], skel, fps,
+                                                   generated=seqs.generated[rows])) | {"n": len(rows)}
+
+            by_content.setdefault(model_name, {})[kind] = _cached(
+                cache / f"{model_name}_none_content_{kind}.json", run_content)
+
     baselines: dict[str, dict] = {}
     for label, spec in SETTINGS.items():
         if spec == "none":
@@ -240,7 +259,7 @@ def reproduce(data_dir: str | Path, preset: str, out: str | Path, steps: int | N
     figures = _figures(out, loaded.keys(), gt, results, cache, skel, fps, h)
     wall = time.time() - t0
     text = _report_text(preset, data_dir, seeds.report, gt, contents, results, baselines, nll, loaded,
-                        figures, wall, n, frames, candidates)
+                        figures, wall, n, frames, candidates, by_content)
     path = out / "report.md"
     save_with(path, lambda tmp: tmp.write_text(text))
     _log(f"wrote {path} ({wall:.0f} s)")
@@ -378,7 +397,7 @@ def _f(x: Any, nd: int = 2) -> str:
 
 
 def _report_text(preset, data_dir, seed_report, gt, contents, results, baselines, nll, loaded, figures,
-                 wall, n, frames, candidates) -> str:
+                 wall, n, frames, candidates, by_content=None) -> str:
     models = list(loaded)
     lines = [
         f"# graphmoglow reproduce — preset `{preset}`",
@@ -419,11 +438,18 @@ def _report_text(preset, data_dir, seed_report, gt, contents, results, baselines
         for m in models:
             lines.append(fs_row(label, m.upper(), results[f"{m}_{spec}"]["generation"]))
     if contents:
-        lines += ["", "Ground truth by content:", "",
-                  "| content | n | f_est | v95 | mu | robust f_est | robust v95 |", "|---|---|---|---|---|---|---|"]
+        by_content = by_content or {}
+        head = " | ".join(f"{m.upper()} f_est / v95 / robust v95" for m in models if m in by_content)
+        lines += ["", "By content, complete history (MoGlow f_est / v95, then the robust v95):", "",
+                  f"| content | n | GT f_est / v95 / robust v95 | {head} |",
+                  "|---|---|---|" + "---|" * len([m for m in models if m in by_content])]
         for c, s in contents.items():
-            lines.append(f"| {c} | {s['n']} | {_f(s['f_est'])} | {_f(s['v_tol_95'], 0)} | {_f(s['step_mean_s'], 3)} | "
-                         f"{_f(s['robust_f_est'])} | {_f(s['robust_v_tol_95'], 0)} |")
+            cells = [f"{_f(s['f_est'])} / {_f(s['v_tol_95'], 0)} / {_f(s['robust_v_tol_95'], 0)}"]
+            for m in models:
+                if m in by_content:
+                    r = by_content[m][c]
+                    cells.append(f"{_f(r['f_est'])} / {_f(r['v_tol_95'], 0)} / {_f(r['robust_v_tol_95'], 0)}")
+            lines.append(f"| {c} | {s['n']} | " + " | ".join(cells) + " |")
     lines += [
         "",
         "## Table II analogue: bone lengths (cm) and hidden-marker error (cm)",
