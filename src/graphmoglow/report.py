@@ -513,12 +513,12 @@ def _report_text(preset, data_dir, seed_report, gt, contents, results, baselines
 
 # --- demo ------------------------------------------------------------------------------------
 
-#: The demo's model: an STMG small enough to train in about two minutes on 2 cores.
+#: The demo's model: an STMG small enough to train 600 steps in about 1.5 minutes on 2 cores.
 DEMO_SETS = ("steps=4", "hidden=64", "gcn_features=8", "stgcn_features=8", "train.batch_size=16",
              "train.warmup=50", "train.eval_every=100", "train.ckpt_every=100", "train.val_windows=64")
 
 
-def demo(source: str | Path, out: str | Path, clips: int = 120, steps: int = 200, seed: int = 0) -> Path:
+def demo(source: str | Path, out: str | Path, clips: int = 120, steps: int = 600, seed: int = 0) -> Path:
     """prepare -> train -> generate (right arm hidden) -> reconstruct -> evaluate -> render."""
     from .evaluate import evaluate_sequences, plot_footstep_curves
     from .masks import parse_mask
@@ -606,7 +606,7 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--source", default=DEFAULT_BANDAI, help="BVH folder (default: the Bandai clips in ../shared)")
     p.add_argument("--out", default="demo", help="output folder (default: demo/)")
     p.add_argument("--clips", type=int, default=120, help="clips taken from the source (evenly spaced)")
-    p.add_argument("--steps", type=int, default=200, help="training steps")
+    p.add_argument("--steps", type=int, default=600, help="training steps (default 600: about 1.5 min)")
     p.add_argument("--seed", type=int, default=0)
 
 
