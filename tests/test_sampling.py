@@ -171,3 +171,16 @@ def test_prepared_split_takes_skeleton_and_fps_from_meta(tmp_path, rng):
     assert seq.skeleton().name == "bandai21" and seq.fps == 25.0
     (tmp_path / "prep" / "meta.json").write_text(json.dumps({"unrelated": 1}))
     assert load_sequence(tmp_path / "prep" / "test.npz").skeleton().name == "edinburgh21"
+
+
+def test_load_sequence_rejects_a_plain_npy_file(tmp_path):
+    import numpy as np
+    import pytest
+
+    from graphmoglow.errors import InputFileError
+    from graphmoglow.sampling import load_sequence
+
+    path = tmp_path / "clips.npy"
+    np.save(path, np.zeros((2, 10, 66), np.float32))
+    with pytest.raises(InputFileError, match="not an npz archive"):
+        load_sequence(path)

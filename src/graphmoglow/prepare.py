@@ -161,7 +161,10 @@ def read_clips(path: Path, cfg: PrepareConfig) -> list[Clip]:
         keep = [motion.names.index(n) for n in (skel.source_names or skel.names)]
         world = motion.world_positions(fps=cfg.fps)[:, keep]
         if cfg.scale == "auto":
-            leg = float(np.linalg.norm(world[0, 1] - world[0, 2]) + np.linalg.norm(world[0, 2] - world[0, 3]))
+            # Thigh + shin from the skeleton (heel -> knee -> hip), not from fixed indices.
+            knee = skel.parents[skel.heels[0]]
+            hip = skel.parents[knee]
+            leg = float(np.linalg.norm(world[0, hip] - world[0, knee]) + np.linalg.norm(world[0, knee] - world[0, skel.heels[0]]))
             scale = guess_scale_to_cm(leg)
         else:
             scale = float(cfg.scale)

@@ -32,7 +32,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .atomic import save_json, save_with
+from .atomic import save_json, save_npz, save_with
 from .errors import GraphMoGlowError
 
 #: Table label -> --mask setting (paper Sec. IV-A).
@@ -208,7 +208,7 @@ def reproduce(data_dir: str | Path, preset: str, out: str | Path, steps: int | N
                                           combine=combine, seed=seed)
                         seconds = time.perf_counter() - t_start
                         if procedure == "paper":
-                            np.savez_compressed(cache / f"{key}_rec.npz", clips=rec, mask=full_mask, ground_truth=truth)
+                            save_npz(cache / f"{key}_rec.npz", clips=rec, mask=full_mask, ground_truth=truth)
                         changed = _changed_outside_mask(rec, truth, full_mask)
                         return _recon_summary(rec, truth, full_mask, h, skel, fps) | {
                             "seconds": seconds, "changed_outside_mask": changed}
@@ -328,7 +328,7 @@ def _figures(out: Path, models, gt: dict, results: dict, cache: Path, skel, fps:
             ax.legend(fontsize=8)
         fig.tight_layout()
         name = f"footsteps_{spec.replace('+', '_')}.png"
-        fig.savefig(fig_dir / name)
+        save_with(fig_dir / name, fig.savefig)
         plt.close(fig)
         figures[f"footsteps {label}"] = f"figures/{name}"
     curves = _training_curves(out, models, fig_dir / "training_curves.png")
@@ -381,7 +381,7 @@ def _training_curves(out: Path, models, path: Path) -> bool:
         ax.set_ylabel("NLL (nats / pose dim, cm space)")
         ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path)
+    save_with(path, fig.savefig)
     plt.close(fig)
     return True
 

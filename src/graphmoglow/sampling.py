@@ -128,6 +128,8 @@ def load_sequence(path: str | Path) -> SequenceData:
         if not path.exists():
             raise
         raise InputFileError(path, f"not a readable npz file ({e})") from None
+    if not isinstance(z, np.lib.npyio.NpzFile):
+        raise InputFileError(path, "not an npz archive (a single .npy array?); expected an npz with 'clips'")
     with z:
         if "clips" not in z:
             raise InputFileError(path, f"no 'clips' array (found: {', '.join(z.files)})")
