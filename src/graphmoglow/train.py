@@ -47,7 +47,7 @@ from torch import nn
 from . import features
 from .atomic import save_with
 from .errors import GraphMoGlowError, InputFileError
-from .models import MODELS, ModelConfig, MotionFlow, build_model, nll_stats
+from .models import MODELS, ModelConfig, MotionFlow, build_model
 from .skeleton import Skeleton
 
 CHECKPOINT_FORMAT = "graphmoglow-checkpoint"
@@ -364,15 +364,12 @@ def train_step(model: MotionFlow, module: nn.Module, opt: torch.optim.Optimizer,
 
 @torch.no_grad()
 def evaluate_nll(model: MotionFlow, windows: np.ndarray, batch_size: int, device: torch.device) -> dict:
-    """Validation NLL without dropout (eval mode) over `windows`."""
-    model.eval()
-    total, count = 0.0, 0
-    for i in range(0, len(windows), batch_size):
-        x = torch.from_numpy(windows[i : i + batch_size]).to(device)
-        lp = model.log_prob(x).double()
-        total += float(lp.sum())
-        count += lp.numel()
-    return nll_stats(torch.tensor([total / max(count, 1)]), model.pose_dim)
+    """Validation NLL without dropout (eval mode, no gradients) over `windows`."""
+    from .metrics.errors import dataset_nll
+
+    r = dataset_nll(model, windows, batch_size, device=device)
+    return {"nll_nats_per_dim": r["nats_per_dim"], "nll_nats_per_frame": r["nats_per_frame"],
+            "nll_bits_per_frame": r["bits_per_frame"]}
 
 
 def broadcast_module(model: nn.Module) -> None:

@@ -104,7 +104,7 @@ def diversity(clips: np.ndarray, seed_index: np.ndarray, generated: np.ndarray |
     }
 
 
-def dataset_nll(model: Any, clips: np.ndarray | Sequence[np.ndarray], batch_size: int = 64) -> dict:
+def dataset_nll(model: Any, clips: np.ndarray | Sequence[np.ndarray], batch_size: int = 64, device: Any = None) -> dict:
     """Negative log-likelihood of test clips under a trained flow (docs/CONTRACTS.md model API).
 
     Arguments:
@@ -112,8 +112,10 @@ def dataset_nll(model: Any, clips: np.ndarray | Sequence[np.ndarray], batch_size
         clips: (N, T, D) windows, or a list of clips (scored one by one; each must be longer
             than the history).
         batch_size: windows per call.
+        device: where the batches go (default: stay on the CPU).
 
-    Returns ``{"nats_per_dim", "bits_per_frame", "n_frames"}``; dimensions are pose channels.
+    Returns ``{"nats_per_dim", "nats_per_frame", "bits_per_frame", "n_frames"}``; dimensions are
+    pose channels.  Eval mode (no dropout), no gradients; also the trainer's validation NLL.
     """
     import torch  # only here: the rest of the metrics need numpy alone
 
@@ -135,11 +137,12 @@ def dataset_nll(model: Any, clips: np.ndarray | Sequence[np.ndarray], batch_size
                         f"test NLL: a clip of {b.shape[1]} frames is not longer than the history ({model.history})"
                     )
                 pose_dim = b.shape[-1] - 3
-                logp = model.log_prob(torch.as_tensor(np.asarray(b, dtype=np.float32)))
+                logp = model.log_prob(torch.as_tensor(np.asarray(b, dtype=np.float32), device=device))
                 total += float(logp.double().sum())
                 frames += int(logp.numel())
     finally:
         if was_training and hasattr(model, "train"):
             model.train()
     nll_frame = -total / frames
-    return {"nats_per_dim": nll_frame / pose_dim, "bits_per_frame": nll_frame / math.log(2), "n_frames": frames}
+    return {"nats_per_dim": nll_frame / pose_dim, "nats_per_frame": nll_frame,
+            "bits_per_frame": nll_frame / math.log(2), "n_frames": frames}
