@@ -262,7 +262,7 @@ def reconstruct_command(args: argparse.Namespace) -> int:
 
     from .masks import parse_mask
     from .metrics.errors import hidden_marker_error
-    from .sampling import save_sequence
+    from .sampling import _mask_fill_of, save_sequence
     from .train import load_checkpoint
 
     model, info = load_checkpoint(args.checkpoint, map_location="cpu")
@@ -296,7 +296,7 @@ def reconstruct_command(args: argparse.Namespace) -> int:
         "command": "reconstruct",
         "checkpoint": str(Path(args.checkpoint).resolve()),
         "model": getattr(getattr(model, "config", None), "model", None),
-        "mask_fill": str(getattr(getattr(model, "config", None), "mask_fill", "unknown")),
+        "mask_fill": _mask_fill_of(model),
         "input": str(Path(args.input).resolve()),
         "settings": {k: v for k, v in vars(args).items()},
         "seed": args.seed,
