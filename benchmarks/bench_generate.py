@@ -2,7 +2,7 @@
 
     python benchmarks/bench_generate.py --preset paper --model mg --batch 1
 
-Builds the model of a training preset (graphmoglow.train.PRESETS) with its ActNorm layers
+Builds the model of a training preset (graphmoglow.config.TRAINING_PRESETS) with its ActNorm layers
 initialised from synthetic walking-scale data (speed does not depend on the weights), then
 times `graphmoglow.sampling.generate` -- the batched loop that `graphmoglow generate` runs:
 one `sample_step` per frame for all sequences at once, recurrent state carried.  A few
@@ -27,7 +27,7 @@ import torch
 from graphmoglow import skeleton as sk
 from graphmoglow.models import build_model
 from graphmoglow.sampling import generate
-from graphmoglow.train import resolve_config
+from graphmoglow.config import resolve_config
 
 
 def main() -> None:

@@ -20,7 +20,8 @@ import torch
 
 from graphmoglow import skeleton as sk
 from graphmoglow.models import build_model
-from graphmoglow.train import make_optimizer, resolve_config, train_step
+from graphmoglow.config import resolve_config
+from graphmoglow.train import make_optimizer, train_step
 
 
 def main() -> None:

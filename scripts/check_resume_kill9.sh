@@ -3,7 +3,7 @@
 # Usage: DATA=prepared/bandai OUT=/tmp scripts/check_resume_kill9.sh   (about 4 min on 2 cores)
 set -u
 G=.venv/bin/graphmoglow
-ARGS="--data ${DATA:-prepared/bandai} --model stmg --preset cpu --steps 60 --set hidden=32 --set steps=2 --set train.ckpt_every=20 --set train.log_every=5 --set train.eval_every=30 --no-progress"
+ARGS="--data ${DATA:-prepared/bandai} --model stmg --preset cpu --steps 60 --set hidden=32 --set flow_steps=2 --set train.ckpt_every=20 --set train.log_every=5 --set train.eval_every=30 --no-progress"
 rm -rf ${OUT:-/tmp}/k9a ${OUT:-/tmp}/k9b
 OMP_NUM_THREADS=1 $G train $ARGS --out ${OUT:-/tmp}/k9a > /dev/null 2>&1
 OMP_NUM_THREADS=1 $G train $ARGS --out ${OUT:-/tmp}/k9b > ${OUT:-/tmp}/k9b.out 2>&1 &

@@ -18,7 +18,7 @@ def tiny_model(kind: str = "mg", history: int = 4, seed: int = 0):
     rng = np.random.default_rng(seed)
     data = walking_clips(8, 16, rng)
     flat = data.reshape(-1, data.shape[-1])
-    cfg = ModelConfig(model=kind, steps=2, hidden=8, lstm_layers=1, history=history, gcn_features=4,
+    cfg = ModelConfig(model=kind, flow_steps=2, hidden=8, lstm_layers=1, history=history, gcn_features=4,
                       gcn_layers=1, stgcn_features=4, stgcn_layers=1, temporal_kernel=3, history_dropout=0.0)
     torch.manual_seed(seed)
     model = build_model(cfg, sk.BANDAI21, flat.mean(0), flat.std(0) + 1e-3)
@@ -34,7 +34,8 @@ def tiny_model(kind: str = "mg", history: int = 4, seed: int = 0):
 
 def write_checkpoint(path, model, fps: float = 20.0) -> None:
     """A checkpoint as `graphmoglow train` writes it, for the command-line tests."""
-    from graphmoglow.train import TrainConfig, save_checkpoint
+    from graphmoglow.checkpoint import save_checkpoint
+    from graphmoglow.config import TrainConfig
 
     save_checkpoint(path, model, TrainConfig(), 0, None, None, float("nan"), {"fps": fps}, 0.0)
 

@@ -12,7 +12,8 @@ import torch.multiprocessing as mp
 
 from graphmoglow import skeleton as sk
 from graphmoglow.models import ModelConfig, build_model
-from graphmoglow.train import TrainConfig, broadcast_module, make_optimizer, train_step
+from graphmoglow.config import TrainConfig
+from graphmoglow.train import broadcast_module, make_optimizer, train_step
 
 SKEL = sk.get("bandai21")
 D = SKEL.pose_dim + 3
@@ -24,7 +25,7 @@ def _setup(seed: int):
     batch = torch.from_numpy(np.cumsum(rng.normal(size=(B, 8, D)), axis=1).astype(np.float32))
     torch.manual_seed(seed)
     # history_dropout off: the dropout draws are per process, so they would differ.
-    cfg = ModelConfig(model="stmg", steps=2, hidden=8, history=4, gcn_features=3, stgcn_features=3,
+    cfg = ModelConfig(model="stmg", flow_steps=2, hidden=8, history=4, gcn_features=3, stgcn_features=3,
                       stgcn_layers=1, temporal_kernel=3, history_dropout=0.0)
     model = build_model(cfg, SKEL, batch.reshape(-1, D).mean(0).numpy(), batch.reshape(-1, D).std(0).numpy())
     tc = TrainConfig(batch_size=B, warmup=1)

@@ -21,7 +21,7 @@ VARIANTS = [("mg", None), ("mg", "graph"), ("smg", None), ("stmg", None)]
 
 def _model(name, layout=None, dtype=torch.float64, **kw):
     rng = np.random.default_rng(0)
-    cfg = ModelConfig(model=name, layout=layout, steps=3, hidden=6, history=H, gcn_features=3,
+    cfg = ModelConfig(model=name, layout=layout, flow_steps=3, hidden=6, history=H, gcn_features=3,
                       stgcn_features=3, stgcn_layers=1, temporal_kernel=3, **kw)
     model = build_model(cfg, SKEL, rng.normal(size=D) * 5, rng.uniform(0.5, 3.0, size=D)).to(dtype)
     # Random (non-zero) coupling outputs, so the couplings are not volume preserving.

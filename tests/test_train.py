@@ -19,27 +19,28 @@ import torch
 from graphmoglow import skeleton as sk
 from graphmoglow.cli import main
 from graphmoglow.errors import GraphMoGlowError
-from graphmoglow.train import load_checkpoint, resolve_config, train
+from graphmoglow.checkpoint import load_checkpoint
+from graphmoglow.config import resolve_config
+from graphmoglow.train import train
 
 SKEL = sk.get("bandai21")
 D = SKEL.pose_dim + 3
 
 
 def make_prepared(d: Path, n_train: int = 24, n_val: int = 6, window: int = 16, seed: int = 0) -> Path:
-    """A prepared folder of random-walk windows around zero (so mirroring stays in range)."""
+    """A prepared folder of random-walk clips of one window each, around zero (so mirroring
+    stays in range), written by the one fixture writer that `data.load_prepared` accepts."""
+    from gen_fixtures import write_prepared
+
     rng = np.random.default_rng(seed)
 
     def clips(n):
         return np.cumsum(rng.normal(size=(n, window, D)) * 0.5, axis=1).astype(np.float32)
 
     tr, va = clips(n_train), clips(n_val)
-    d.mkdir(parents=True, exist_ok=True)
-    np.savez(d / "train.npz", clips=tr)
-    np.savez(d / "val.npz", clips=va)
     flat = tr.reshape(-1, D)
-    meta = {"skeleton": SKEL.to_dict(), "mean": flat.mean(0).tolist(), "std": flat.std(0).tolist(),
-            "fps": 20, "units": "cm", "window": window, "version": 1}
-    (d / "meta.json").write_text(json.dumps(meta))
+    write_prepared(d, {"train": list(tr), "val": list(va), "test": list(va)}, flat.mean(0), flat.std(0),
+                   window=window)
     return d
 
 
@@ -124,9 +125,10 @@ def test_nan_loss_stops_and_keeps_last_checkpoint(data, tmp_path):
     run = tmp_path / "run"
     _run("mg", data, run, 3)
     before = (run / "last.pt").read_bytes()
-    clips = np.load(data / "train.npz")["clips"]
-    clips[:] = np.nan
-    np.savez(data / "train.npz", clips=clips)
+    with np.load(data / "train.npz") as f:
+        arrays = {k: f[k] for k in f.files}
+    arrays["frames"][:] = np.nan  # training slices its windows from the full clips
+    np.savez(data / "train.npz", **arrays)
     with pytest.raises(GraphMoGlowError, match=r"loss is nan at step 4.*step 3\), intact"):
         _run("mg", data, run, 6, resume=True)
     assert (run / "last.pt").read_bytes() == before
@@ -135,12 +137,12 @@ def test_nan_loss_stops_and_keeps_last_checkpoint(data, tmp_path):
 def test_config_overrides_and_cli_errors(data, tmp_path, capsys):
     cfg = tmp_path / "c.toml"
     cfg.write_text("[model]\nhidden = 12\n[train]\nlr = 0.002\n")
-    mc, tc = resolve_config("mg", "tiny", str(cfg), ["steps=7", "model.steps=3", "mask_fill=mean"])
-    assert (mc.hidden, tc.lr, tc.steps, mc.steps, mc.mask_fill) == (12, 0.002, 7, 3, "mean")
+    mc, tc = resolve_config("mg", "tiny", str(cfg), ["steps=7", "flow_steps=3", "mask_fill=mean"])
+    assert (mc.hidden, tc.lr, tc.steps, mc.flow_steps, mc.mask_fill) == (12, 0.002, 7, 3, "mean")
     js = tmp_path / "c.json"
     js.write_text('{"hidden": 10, "batch_size": 2}')
     mc, tc = resolve_config("stmg", "paper", str(js))
-    assert (mc.hidden, tc.batch_size, mc.steps, tc.steps) == (10, 2, 16, 80_000)
+    assert (mc.hidden, tc.batch_size, mc.flow_steps, tc.steps) == (10, 2, 16, 80_000)
     with pytest.raises(GraphMoGlowError, match="unknown setting"):
         resolve_config("mg", "tiny", sets=["nonsense=1"])
     bad = tmp_path / "bad.json"

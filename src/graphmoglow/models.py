@@ -67,7 +67,7 @@ class ModelConfig:
     Arguments:
         model: "mg", "smg" or "stmg".
         layout: "flat" or "graph"; None = flat for mg, graph for smg/stmg.
-        steps: K, steps of flow.
+        flow_steps: K, steps of flow (ActNorm -> 1x1 conv -> coupling).
         hidden: LSTM hidden units per layer.
         lstm_layers: LSTM layers per coupling.
         history: H, past frames conditioning each frame.
@@ -89,7 +89,7 @@ class ModelConfig:
 
     model: str = "mg"
     layout: Optional[str] = None
-    steps: int = 16
+    flow_steps: int = 16
     hidden: int = 512
     lstm_layers: int = 2
     history: int = 10
@@ -119,10 +119,10 @@ class ModelConfig:
             raise GraphMoGlowError(f"{self.model} convolves over the skeleton graph and needs layout='graph'")
         if self.mask_fill not in ("zero", "mean"):
             raise GraphMoGlowError(f"mask_fill must be 'zero' or 'mean', got {self.mask_fill!r}")
-        if self.steps < 1 or self.history < 1 or self.hidden < 1:
-            raise GraphMoGlowError("steps, history and hidden must be >= 1")
-        if self.kernel_scales is not None and len(self.kernel_scales) != self.steps:
-            raise GraphMoGlowError(f"kernel_scales has {len(self.kernel_scales)} entries for {self.steps} steps")
+        if self.flow_steps < 1 or self.history < 1 or self.hidden < 1:
+            raise GraphMoGlowError("flow_steps, history and hidden must be >= 1")
+        if self.kernel_scales is not None and len(self.kernel_scales) != self.flow_steps:
+            raise GraphMoGlowError(f"kernel_scales has {len(self.kernel_scales)} entries for {self.flow_steps} flow steps")
         for name in ("history_dropout", "marker_dropout"):
             if not 0.0 <= getattr(self, name) < 1.0:
                 raise GraphMoGlowError(f"{name} must be in [0, 1)")
@@ -133,6 +133,8 @@ class ModelConfig:
     @classmethod
     def from_dict(cls, d: dict) -> "ModelConfig":
         known = {f.name for f in fields(cls)}
+        if "steps" in d and "flow_steps" not in d:  # checkpoints before the rename
+            d = {("flow_steps" if k == "steps" else k): v for k, v in d.items()}
         unknown = set(d) - known
         if unknown:
             raise GraphMoGlowError(f"unknown model config keys: {', '.join(sorted(unknown))}")
@@ -186,9 +188,9 @@ class MotionFlow(nn.Module):
             self.encoder = None
             hist_dim = h * m * hist_in
         cond_dim = hist_dim + 3 * (h + 1)
-        scales = config.kernel_scales or kernel_scales(config.steps)
+        scales = config.kernel_scales or kernel_scales(config.flow_steps)
         steps = []
-        for k in range(config.steps):
+        for k in range(config.flow_steps):
             adj = None if config.model == "mg" else partition_adjacency(skeleton, scales[k])
             net = CouplingNet(nodes, split, channels - split, cond_dim, config.hidden,
                               config.lstm_layers, adj, config.gcn_features, config.gcn_layers)

@@ -263,7 +263,7 @@ def reconstruct_command(args: argparse.Namespace) -> int:
     from .masks import parse_mask
     from .metrics.errors import hidden_marker_error
     from .sampling import _mask_fill_of, save_sequence
-    from .train import load_checkpoint
+    from .checkpoint import load_checkpoint
 
     model, info = load_checkpoint(args.checkpoint, map_location="cpu")
     skeleton = Skeleton.from_dict(info["skeleton"])

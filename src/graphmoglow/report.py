@@ -57,7 +57,9 @@ def _log(msg: str) -> None:
 def train_or_reuse(model: str, preset: str, data_dir: Path, run: Path, steps: int | None,
                    bf16: bool, seed: int, sets: Sequence[str] = ()) -> Path:
     """Path of the run's best checkpoint, training or resuming it when it is not finished."""
-    from .train import _read_checkpoint, resolve_config, train
+    from .checkpoint import read_checkpoint as _read_checkpoint
+    from .config import resolve_config
+    from .train import train
 
     mc, tc = resolve_config(model, preset, sets=list(sets), steps=steps, seed=seed)
     last, best = run / "last.pt", run / "best.pt"
@@ -133,7 +135,7 @@ def reproduce(data_dir: str | Path, preset: str, out: str | Path, steps: int | N
     from .metrics.errors import dataset_nll
     from .reconstruct import reconstruct
     from .sampling import generate
-    from .train import load_checkpoint
+    from .checkpoint import load_checkpoint
 
     t0 = time.time()
     data_dir, out = Path(data_dir), Path(out)
@@ -514,7 +516,7 @@ def _report_text(preset, data_dir, seed_report, gt, contents, results, baselines
 # --- demo ------------------------------------------------------------------------------------
 
 #: The demo's model: an STMG small enough to train 600 steps in about 1.5 minutes on 2 cores.
-DEMO_SETS = ("steps=4", "hidden=64", "gcn_features=8", "stgcn_features=8", "train.batch_size=16",
+DEMO_SETS = ("hidden=64", "gcn_features=8", "stgcn_features=8", "train.batch_size=16",
              "train.warmup=50", "train.eval_every=100", "train.ckpt_every=100", "train.val_windows=64")
 
 
@@ -525,7 +527,9 @@ def demo(source: str | Path, out: str | Path, clips: int = 120, steps: int = 600
     from .prepare import PrepareConfig, find_sources, prepare
     from .reconstruct import reconstruct
     from .sampling import generate, save_sequence
-    from .train import load_checkpoint, resolve_config, train
+    from .checkpoint import load_checkpoint
+    from .config import resolve_config
+    from .train import train
     from .viz import render_animation, render_strip
 
     t0 = time.time()

@@ -372,7 +372,7 @@ def generate_command(args: argparse.Namespace) -> int:
 
     from . import masks as masks_mod
     from .controls import make_control
-    from .train import load_checkpoint
+    from .checkpoint import load_checkpoint
 
     if args.frames < 1 or args.samples < 1:
         raise GraphMoGlowError("--frames and --samples must be >= 1")

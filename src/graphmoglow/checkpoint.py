@@ -1,0 +1,119 @@
+"""The checkpoint format: what `train` writes and every other job reads a model back from.
+
+A checkpoint is one ``torch.save`` dict that describes itself (nanoGPT's habit): a format
+marker and version, the model and training configs, the skeleton, the standardisation
+(mean, std), the step, the weights, and, for a run that can be resumed, the optimiser,
+the schedule and the torch / numpy / python RNG states; plus the best validation NLL, a
+summary of the data it was trained on and the training wall time.  Writes are atomic
+(temporary file, then rename).  `load_checkpoint` is how generate, reconstruct, evaluate,
+reproduce and the demo get a trained model back.
+"""
+
+from __future__ import annotations
+
+import random
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any, Optional
+
+import numpy as np
+import torch
+
+from .atomic import save_with
+from .errors import GraphMoGlowError, InputFileError
+from .models import ModelConfig, MotionFlow, build_model
+from .skeleton import Skeleton
+
+CHECKPOINT_FORMAT = "graphmoglow-checkpoint"
+CHECKPOINT_VERSION = 1
+
+
+def rng_state() -> dict:
+    """python, numpy, torch (and CUDA) RNG states, in a form `torch.load(weights_only=True)` reads."""
+    np_state = np.random.get_state()
+    return {"python": random.getstate(), "numpy": [np_state[0], np_state[1].tolist(), *np_state[2:]],
+            "torch": torch.get_rng_state(),
+            "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else []}
+
+
+def set_rng_state(state: dict) -> None:
+    """Restore what `rng_state` returned."""
+    py = state["python"]
+    random.setstate((py[0], tuple(py[1]), py[2]))
+    n = state["numpy"]
+    np.random.set_state((n[0], np.asarray(n[1], dtype=np.uint32), *n[2:]))
+    torch.set_rng_state(state["torch"].cpu())
+    if state.get("cuda") and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def save_checkpoint(path: Path, model: MotionFlow, train_cfg: Any, step: int, opt: Any, sched: Any,
+                    best_val: float, data_summary: dict, wall_s: float) -> None:
+    """Self-describing checkpoint, written atomically (temp file + rename).  `train_cfg` is a
+    `config.TrainConfig`; `opt` / `sched` may be None (a weights-only file)."""
+    ckpt = {
+        "format": CHECKPOINT_FORMAT, "format_version": CHECKPOINT_VERSION,
+        "model_config": model.config.to_dict(), "train_config": asdict(train_cfg),
+        "skeleton": model.skeleton.to_dict(),
+        "mean": model.mean.double().cpu().tolist(), "std": model.std.double().cpu().tolist(),
+        "step": step, "model": model.state_dict(),
+        "optimizer": opt.state_dict() if opt is not None else None,
+        "scheduler": sched.state_dict() if sched is not None else None,
+        "rng": rng_state(), "best_val_nll": best_val, "data": data_summary, "wall_s": wall_s,
+    }
+    save_with(path, lambda tmp: torch.save(ckpt, tmp))
+
+
+def read_checkpoint(path: str | Path, map_location: Any = "cpu") -> dict:
+    """The raw checkpoint dict; a missing, foreign, truncated or too-new file is a user error."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputFileError(path, "checkpoint not found")
+    try:
+        ckpt = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as e:  # torch raises many types for a foreign or truncated file
+        raise InputFileError(path, f"not a graphmoglow checkpoint ({type(e).__name__})") from None
+    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
+        raise InputFileError(path, "not a graphmoglow checkpoint (no format marker)")
+    if ckpt.get("format_version", 0) > CHECKPOINT_VERSION:
+        raise InputFileError(path, f"checkpoint format {ckpt['format_version']} is newer than this graphmoglow")
+    return ckpt
+
+
+def model_from(ckpt: dict, path: Path) -> MotionFlow:
+    """Rebuild the model a checkpoint dict describes and load its weights (float32)."""
+    try:
+        config = ModelConfig.from_dict(ckpt["model_config"])
+        skeleton = Skeleton.from_dict(ckpt["skeleton"])
+        model = build_model(config, skeleton, np.asarray(ckpt["mean"]), np.asarray(ckpt["std"]))
+        state = {k: (v.float() if v.is_floating_point() else v) for k, v in ckpt["model"].items()}
+        model.load_state_dict(state, strict=True)
+    except (GraphMoGlowError, KeyError, RuntimeError, TypeError) as e:
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise InputFileError(path, f"checkpoint does not match its model config: {first}") from None
+    return model
+
+
+def saved_step(path: Path) -> Optional[int]:
+    """The step of the checkpoint at `path`, or None if there is no readable one."""
+    if not path.exists():
+        return None
+    try:
+        return int(read_checkpoint(path)["step"])
+    except GraphMoGlowError:
+        return None
+
+
+def load_checkpoint(path: str | Path, map_location: Any = "cpu") -> tuple[MotionFlow, dict]:
+    """(model in eval mode, info) from a checkpoint written by `graphmoglow train`.
+
+    `info`: model_config, train_config, skeleton (dict), mean, std, step, best_val_nll,
+    data (meta summary), wall_s, path."""
+    path = Path(path)
+    ckpt = read_checkpoint(path, map_location)
+    model = model_from(ckpt, path).to(map_location if isinstance(map_location, (str, torch.device)) else "cpu")
+    model.eval()
+    info = {k: ckpt.get(k) for k in ("model_config", "train_config", "skeleton", "mean", "std", "step",
+                                     "best_val_nll", "data", "wall_s")}
+    info["path"] = str(path)
+    return model, info

@@ -1,0 +1,181 @@
+"""Training configuration: `TrainConfig`, the training presets, config files and ``--set``.
+
+Where it sits: `train` runs what `resolve_config` returns; every checkpoint carries both
+configs (`graphmoglow.checkpoint`), so a run describes itself.  Precedence, later wins:
+preset, then a JSON/TOML config file, then each ``--set key=value``, then ``--steps`` /
+``--seed``.  A bare key goes to whichever config has it; "steps" is ambiguous, so a bare
+``steps`` means optimiser steps and the flow depth K is ``model.flow_steps`` (or bare
+``flow_steps``).
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
+from typing import Any, Optional
+
+from .errors import GraphMoGlowError, InputFileError
+from .models import MODELS, ModelConfig
+
+#: learning-rate schedules (`TrainConfig.schedule`)
+SCHEDULES = ("noam", "cosine")
+
+
+@dataclass
+class TrainConfig:
+    """Optimisation and bookkeeping of one run (saved in every checkpoint).
+
+    Arguments:
+        preset: name of the preset it started from.
+        steps: total optimiser steps.
+        batch_size: windows per global batch (split over DDP ranks).
+        lr: Adam's base learning rate.
+        warmup: Noam warm-up steps.
+        lr_floor: lowest learning rate after warm-up.
+        clip_value: gradient clipping by value (0 = off).
+        clip_norm: gradient clipping by global norm (0 = off).
+        mirror: lateral mirroring augmentation (p = 0.5 per window).
+        reverse: time-reversal augmentation (p = 0.5 per window).
+        eval_every: steps between validation passes.
+        ckpt_every: steps between checkpoints (RUN/last.pt).
+        log_every: steps between CSV rows.
+        val_windows: at most this many validation windows (evenly spaced), 0 = all.
+        seed: seed of the initialisation, data order, augmentation and dropout.
+        noise_cm: std (cm) of Gaussian noise added to the training poses (0 = off).  The
+            pose has exactly constant channels (the hips' x and z in the root frame are 0
+            by definition of the root), so its density is singular; without noise the
+            graph-layout flows (SMG, STMG), whose 3x3 mixing keeps the hips' degenerate
+            channels inside one node, diverge within two optimiser steps (NLL 1e10 at
+            step 2 on the Bandai set).  0.01 cm is far below capture noise and bounds the
+            density; validation and test data are never noised.
+        schedule: "noam" (MoGlow's warm-up then 1/sqrt decay, floored at `lr_floor`) or
+            "cosine" (warm-up, then a half cosine from `lr` down to `lr_floor` at `steps`:
+            a schedule sized to the run's length).
+        time_budget_min: wall-clock budget in minutes (0 = none).  The run times its first
+            steps, sets `steps` to what fits in the budget (so a step-sized schedule such as
+            "cosine" ends with the budget), stores that in its checkpoints, and still stops
+            at the budget if it turns out slower; `--resume` keeps the stored `steps`.
+    """
+
+    preset: str = "paper"
+    steps: int = 80_000
+    batch_size: int = 100
+    lr: float = 1e-3
+    warmup: int = 1000
+    lr_floor: float = 1e-4
+    clip_value: float = 5.0
+    clip_norm: float = 100.0
+    mirror: bool = True
+    reverse: bool = True
+    eval_every: int = 1000
+    ckpt_every: int = 500
+    log_every: int = 10
+    val_windows: int = 2000
+    seed: int = 0
+    noise_cm: float = 0.01
+    schedule: str = "noam"
+    time_budget_min: float = 0.0
+
+
+#: preset -> (model overrides, train overrides).  ``paper``: the paper's / MoGlow's values
+#: (history dropout 0.95 = MoGlow's locomotion configuration).  ``cpu``: see docs below.
+TRAINING_PRESETS: dict[str, tuple[dict, dict]] = {
+    "paper": ({}, {}),
+    # Sized from short timing runs on the shared 2-core machine (benchmarks/bench_train.py,
+    # batch 32, 70 targets): MG at K=8 / hidden 128 took 1.5 s/step at best (9 s under the
+    # other engineers' load), STMG with 2 ST-GCN blocks ~7 s, so STMG keeps one block.
+    # 1000 steps x ~1.5 s = ~25 min uncontended; the lead should re-time before a long run.
+    "cpu": (
+        {"flow_steps": 8, "hidden": 128, "gcn_features": 8, "stgcn_features": 8, "stgcn_layers": 1,
+         "history_dropout": 0.7},
+        {"steps": 1000, "batch_size": 32, "warmup": 100, "eval_every": 100, "ckpt_every": 50,
+         "log_every": 10, "val_windows": 256},
+    ),
+    "tiny": (
+        {"flow_steps": 2, "hidden": 8, "gcn_features": 3, "gcn_layers": 1, "stgcn_features": 3,
+         "stgcn_layers": 1, "history_dropout": 0.5},
+        {"steps": 6, "batch_size": 4, "warmup": 2, "eval_every": 3, "ckpt_every": 3,
+         "log_every": 1, "val_windows": 8},
+    ),
+}
+
+
+# -- configuration ----------------------------------------------------------------------
+def _parse_value(text: str) -> Any:
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def _apply(model_cfg: ModelConfig, train_cfg: TrainConfig, key: str, value: Any, where: str):
+    mk = {f.name for f in fields(ModelConfig)}
+    tk = {f.name for f in fields(TrainConfig)}
+    section, _, name = key.rpartition(".")
+    if section not in ("", "model", "train"):
+        raise GraphMoGlowError(f"{where}: unknown section {section!r} in {key!r} (use model. or train.)")
+    if section == "model" or (section == "" and name in mk and name not in tk):
+        if name not in mk:
+            raise GraphMoGlowError(f"{where}: unknown model setting {name!r}")
+        return replace(model_cfg, **{name: value}), train_cfg
+    if name not in tk:
+        raise GraphMoGlowError(f"{where}: unknown setting {key!r}")
+    return model_cfg, replace(train_cfg, **{name: value})
+
+
+def _read_config_file(path: Path) -> dict:
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise InputFileError(path, f"cannot read config: {e.strerror or e}") from None
+    try:
+        data = tomllib.loads(text) if path.suffix == ".toml" else json.loads(text)
+    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as e:
+        line = getattr(e, "lineno", None)
+        raise InputFileError(path, f"malformed config: {e}", line) from None
+    if not isinstance(data, dict):
+        raise InputFileError(path, "config must be a table/object")
+    flat: dict[str, Any] = {}
+    for k, v in data.items():
+        if k in ("model", "train") and isinstance(v, dict):
+            flat.update({f"{k}.{kk}": vv for kk, vv in v.items()})
+        else:
+            flat[k] = v
+    return flat
+
+
+def resolve_config(model: str, preset: str, config_file: Optional[str] = None,
+                   sets: Optional[list[str]] = None, steps: Optional[int] = None,
+                   seed: Optional[int] = None) -> tuple[ModelConfig, TrainConfig]:
+    """Preset, then config file, then --set, then --steps / --seed (later wins)."""
+    if preset not in TRAINING_PRESETS:
+        raise GraphMoGlowError(f"unknown preset {preset!r}; choose one of {', '.join(TRAINING_PRESETS)}")
+    if model not in MODELS:
+        raise GraphMoGlowError(f"unknown model {model!r}; choose one of {', '.join(MODELS)}")
+    m_over, t_over = TRAINING_PRESETS[preset]
+    mc = replace(ModelConfig(model=model), **m_over)
+    tc = replace(TrainConfig(preset=preset), **t_over)
+    if config_file:
+        for k, v in _read_config_file(Path(config_file)).items():
+            mc, tc = _apply(mc, tc, k, v, config_file)
+    for item in sets or []:
+        if "=" not in item:
+            raise GraphMoGlowError(f"--set expects key=value, got {item!r}")
+        k, v = item.split("=", 1)
+        mc, tc = _apply(mc, tc, k.strip(), _parse_value(v.strip()), "--set")
+    if steps is not None:
+        tc = replace(tc, steps=steps)
+    if seed is not None:
+        tc = replace(tc, seed=seed)
+    if mc.model != model:
+        raise GraphMoGlowError(f"the config sets model={mc.model!r} but --model is {model!r}")
+    mc.validate()
+    if tc.batch_size < 1 or tc.steps < 0:
+        raise GraphMoGlowError("batch_size must be >= 1 and steps >= 0")
+    if tc.schedule not in SCHEDULES:
+        raise GraphMoGlowError(f"unknown schedule {tc.schedule!r}; choose one of {', '.join(SCHEDULES)}")
+    if tc.time_budget_min < 0:
+        raise GraphMoGlowError("time_budget_min must be >= 0")
+    return mc, tc
