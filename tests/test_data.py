@@ -82,3 +82,41 @@ def test_augmented_stats_match_explicit_augmentation(rng):
 def test_no_training_window_is_an_error():
     with pytest.raises(GraphMoGlowError, match="window"):
         augmented_stats(np.zeros((0, 80, 66)), S.EDINBURGH21)
+
+
+def test_training_reversal_uses_the_true_step_into_each_window(rng):
+    # Every control of a time-reversed training window is the inverse of a real step of its
+    # clip: frame k of the reversed window is clip frame a+W-1-k, and its control is the
+    # inverse of the step (a+W-2-k) -> (a+W-1-k), down to the step (a-1) -> a for k = W-1.
+    from types import SimpleNamespace
+
+    from graphmoglow import features as F
+    from graphmoglow.data import WindowDataset, WindowIndex, augment
+
+    skel = S.BANDAI21
+    lengths = [40, 16, 23]
+    frames = rng.normal(size=(sum(lengths), skel.pose_dim + 3))
+    window = 16
+    ds = WindowDataset(frames, lengths, WindowIndex(lengths, window, 0.5))
+    cfg = SimpleNamespace(seed=0, mirror=False, reverse=True, noise_cm=0.0)
+    offsets = np.concatenate([[0], np.cumsum(lengths)])
+    seen_reversed = 0
+    for step in range(6):
+        idx = np.arange(len(ds))
+        out = augment(ds, idx, step, cfg, skel)
+        for b, i in enumerate(idx):
+            c, s = ds.index[int(i)]
+            a = offsets[c] + s
+            if np.array_equal(out[b], frames[a : a + window]):
+                continue  # not reversed this step
+            seen_reversed += 1
+            if s == 0 and lengths[c] > window:
+                a += 1  # a window at its clip's start moves one frame later
+            pose, control = F.split(out[b])
+            np.testing.assert_array_equal(pose, F.split(frames[a : a + window][::-1])[0])
+            true_inverse = F.invert_control(F.split(frames[a - 1 : a + window - 1])[1])[::-1]
+            if a == offsets[c]:  # the one-window clip: nothing before it, the last step estimated
+                np.testing.assert_allclose(control[:-1], true_inverse[:-1], atol=1e-12)
+            else:
+                np.testing.assert_allclose(control, true_inverse, atol=1e-12)
+    assert seen_reversed > 10

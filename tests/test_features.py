@@ -63,10 +63,31 @@ def test_turning_left_is_positive_rotation():
     assert F.split(x)[1][10:-10, F.ROTATIONAL].mean() == pytest.approx(np.radians(1.0), rel=0.1)
 
 
-def test_mirror_and_reverse_are_involutions(rng):
+def test_mirror_is_an_involution_and_reverse_one_but_the_last_control(rng):
     x = rng.normal(size=(3, 50, 66))
     np.testing.assert_allclose(F.mirror(F.mirror(x, SKEL), SKEL), x, atol=0)
-    np.testing.assert_allclose(F.reverse(F.reverse(x)), x, atol=1e-12)
+    rr = F.reverse(F.reverse(x))
+    np.testing.assert_allclose(rr[..., :-1, :], x[..., :-1, :], atol=1e-12)
+    np.testing.assert_allclose(rr[..., -1, :63], x[..., -1, :63], atol=0)
+    # The last control of a clip is the step after it, which a reversed clip cannot know;
+    # it comes back as its constant-velocity estimate, the control of the frame before.
+    np.testing.assert_allclose(rr[..., -1, 63:], x[..., -2, 63:], atol=1e-12)
+
+
+def test_every_reversed_control_is_the_true_inverse_step():
+    # A clip cut from a longer one, reversed with the step into its first frame (`before`):
+    # integrating the reversed clip *and one frame more* (the frame before the clip) must give
+    # the reversed trajectory, so the last reversed control is checked too.
+    x, _ = F.from_world(_world(61, turn_deg=1.5), SKEL, fps=30.0)
+    a = F.to_world(x)
+    pos, theta = F.integrate_root(F.split(x)[1])
+    end = np.array([pos[-1, 0], pos[-1, 1], theta[-1]])
+    rev = F.reverse(x[1:], before=F.split(x[0])[1])
+    plus_one = np.concatenate([rev, x[:1]])  # the pose of frame 0 after the reversed clip
+    np.testing.assert_allclose(F.to_world(plus_one, end), a[::-1], atol=1e-9)
+    # Without `before` the last step is estimated from the first control, not the far end.
+    est = F.reverse(x[1:])
+    np.testing.assert_allclose(est[-1, 63:], F.invert_control(x[1, 63:]), atol=1e-12)
 
 
 def test_mirrored_clip_integrates_to_mirror_image():

@@ -19,6 +19,7 @@ H = 4
 VARIANTS = [("mg", None), ("mg", "graph"), ("smg", None), ("stmg", None)]
 
 
+
 def _model(name, layout=None, dtype=torch.float64, **kw):
     rng = np.random.default_rng(0)
     cfg = ModelConfig(model=name, layout=layout, flow_steps=3, hidden=6, history=H, gcn_features=3,
@@ -158,3 +159,24 @@ def test_nll_units_and_bad_input():
         model.log_prob(x[..., :-1])
     with pytest.raises(GraphMoGlowError, match="graph"):
         ModelConfig(model="smg", layout="flat").validate()
+
+
+def test_smg_is_stmg_with_the_temporal_convolution_off():
+    # Paper Sec. IV-B: SMG = STMG with the ST-GCN block's temporal convolution turned off:
+    # the same history block and feature sizes, temporal kernel 1.
+    smg, _ = _model("smg")
+    stmg, _ = _model("stmg")
+    assert smg.encoder is not None and stmg.encoder is not None
+    assert [b.tcn.kernel_size for b in smg.encoder.blocks] == [(1, 1)]
+    assert [b.tcn.kernel_size for b in stmg.encoder.blocks] == [(3, 1)]
+    assert smg.encoder.out_dim == stmg.encoder.out_dim
+    # With kernel 1, the features of a history frame depend on that frame alone.
+    x = torch.randn(2, H, SKEL.n_joints, 3, dtype=torch.float64)
+    y = x.clone()
+    y[:, 0] += 1.0
+    assert torch.equal(smg.encoder.blocks[0](x)[:, 1:], smg.encoder.blocks[0](y)[:, 1:])
+    assert not torch.allclose(stmg.encoder.blocks[0](x)[:, 1:], stmg.encoder.blocks[0](y)[:, 1:])
+    raw, _ = _model("smg", history_net="flat")  # the raw-history variant, under its own name
+    assert raw.encoder is None
+    with pytest.raises(GraphMoGlowError, match="stgcn"):
+        ModelConfig(model="stmg", history_net="flat").validate()

@@ -33,12 +33,23 @@ def test_partition_uses_whole_graph_distances():
     assert _subset(m, 1, 2) == {1} and _subset(m, 2, 2) == {3}
     m2 = partition_subsets(s, 2)
     assert m2.shape == (5, 21, 21)
-    # From the left hip (1), 2 hops: right hip 5 is as far from the centre -> with self.
-    assert _subset(m2, 0, 1) == {1, 5}
-    assert _subset(m2, 3, 1) == {9} and _subset(m2, 4, 1) == {3}
+    # From the left hip (1), 2 hops: the right hip 5 is as far from the centre; as in ST-GCN
+    # (its "root" and "close" matrices merged for d >= 1) it joins the closer 2-hop subset.
+    assert _subset(m2, 0, 1) == {1}
+    assert _subset(m2, 3, 1) == {5, 9} and _subset(m2, 4, 1) == {3}
     # Every node within D hops lands in exactly one subset.
     d = hop_distances(s.parents)
     assert np.array_equal(m2.sum(0), (d <= 2).astype(int))
+
+
+def test_partition_worked_example_left_shoulder_at_scale_2():
+    # Bandai's left shoulder (13) hangs from the chest (10, the centre); distances to the
+    # centre: 13 -> 1, chest 0, upper arm 14 -> 2, spine 9 / neck 11 / right shoulder 17 -> 1,
+    # forearm 15 -> 3.  Only the node itself is subset 0; the 2-hop neighbours 9, 11, 17 sit
+    # as far from the centre as 13 and join the closer 2-hop subset.
+    m = partition_subsets(sk.get("bandai21"), 2)
+    assert [_subset(m, k, 13) for k in range(5)] == [{13}, {10}, {14}, {9, 11, 17}, {15}]
+    assert all(_subset(m, 0, i) == {i} for i in range(21))
 
 
 def test_partition_rows_normalised_and_not_tied_to_21_joints():

@@ -83,15 +83,23 @@ class TrainConfig:
 #: (history dropout 0.95 = MoGlow's locomotion configuration).  ``cpu``: see docs below.
 TRAINING_PRESETS: dict[str, tuple[dict, dict]] = {
     "paper": ({}, {}),
-    # Sized from short timing runs on the shared 2-core machine (benchmarks/bench_train.py,
-    # batch 32, 70 targets): MG at K=8 / hidden 128 took 1.5 s/step at best (9 s under the
-    # other engineers' load), STMG with 2 ST-GCN blocks ~7 s, so STMG keeps one block.
-    # 1000 steps x ~1.5 s = ~25 min uncontended; the lead should re-time before a long run.
+    # cpu: sized from timing runs on the shared 2-core machine (benchmarks/bench_train.py,
+    # batch 32, 70 targets; STMG keeps one ST-GCN block).  History dropout 0.3 instead of
+    # MoGlow's 0.7: at 1000 steps it gave val NLL -0.321 vs -0.112 (MG) and -0.246 vs 0.089
+    # (STMG), with less foot sliding (issue 9's measurements, one seed each).
     "cpu": (
         {"flow_steps": 8, "hidden": 128, "gcn_features": 8, "stgcn_features": 8, "stgcn_layers": 1,
-         "history_dropout": 0.7},
+         "history_dropout": 0.3},
         {"steps": 1000, "batch_size": 32, "warmup": 100, "eval_every": 100, "ckpt_every": 50,
          "log_every": 10, "val_windows": 256},
+    ),
+    # long: the cpu architecture and recipe trained for a wall-clock budget (<= 2 h on one
+    # thread), the length fixed by the time budget (docs/RESULTS.md, "Presets").
+    "long": (
+        {"flow_steps": 8, "hidden": 128, "gcn_features": 8, "stgcn_features": 8, "stgcn_layers": 1,
+         "history_dropout": 0.3},
+        {"steps": 100_000, "time_budget_min": 115.0, "batch_size": 32, "warmup": 100, "eval_every": 250,
+         "ckpt_every": 50, "log_every": 10, "val_windows": 256},
     ),
     "tiny": (
         {"flow_steps": 2, "hidden": 8, "gcn_features": 3, "gcn_layers": 1, "stgcn_features": 3,

@@ -25,7 +25,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from .errors import GraphMoGlowError
-from .features import mirror, reverse
+from .features import mirror, reverse, split
 from .skeleton import Skeleton
 
 SPLITS = ("train", "val", "test")
@@ -109,6 +109,18 @@ class WindowDataset:
         c, s = self.index[i]
         a = self.offsets[c] + s
         return self.frames[a : a + self.index.window]
+
+    def with_frame_before(self, i: int) -> np.ndarray:
+        """Window i and the frame before it, (W + 1, D), for time reversal: reversing a window
+        needs the step *into* its first frame (`features.reverse`'s `before`).  A window at its
+        clip's start moves one frame later when the clip is longer than the window; a clip of
+        exactly one window has no frame before, and its window comes back alone, (W, D)."""
+        c, s = self.index[i]
+        a = self.offsets[c] + s
+        w = self.index.window
+        if s == 0 and self.index.clip_lengths[c] > w:
+            a += 1
+        return self.frames[a - 1 : a + w] if a > self.offsets[c] else self.frames[a : a + w]
 
     def batch(self, ids: Sequence[int]) -> np.ndarray:
         """(len(ids), W, D) stacked windows."""
@@ -338,7 +350,8 @@ class WindowBatches:
 def augment(windows: WindowDataset, idx: np.ndarray, step: int, cfg: Any, skeleton: Skeleton) -> np.ndarray:
     """The windows `idx` of `windows`, each mirrored / reversed with p = 0.5 and with the pose
     noise (`noise_cm`) added, all decided by (seed, step, window index) so that a resumed run
-    sees the same batches."""
+    sees the same batches.  A reversed window is reversed with the true step into its first
+    frame (`WindowDataset.with_frame_before`), so every control it carries is a real one."""
     out = windows.batch(idx).copy()
     if not (cfg.mirror or cfg.reverse or cfg.noise_cm > 0):
         return out
@@ -346,10 +359,14 @@ def augment(windows: WindowDataset, idx: np.ndarray, step: int, cfg: Any, skelet
     for b, i in enumerate(idx):
         rng = np.random.default_rng([cfg.seed, step, int(i)])
         u = rng.random(2)
+        reversing = cfg.reverse and u[1] < 0.5
+        x = windows.with_frame_before(int(i)) if reversing else out[b]
         if cfg.mirror and u[0] < 0.5:
-            out[b] = mirror(out[b], skeleton)
-        if cfg.reverse and u[1] < 0.5:
-            out[b] = reverse(out[b])
+            x = mirror(x, skeleton)
+        if reversing:
+            w = out.shape[1]
+            x = reverse(x[1:], before=split(x[0])[1]) if len(x) > w else reverse(x)
+        out[b] = x
         if cfg.noise_cm > 0:
             out[b, :, :pose_dim] += rng.normal(0.0, cfg.noise_cm, size=out[b, :, :pose_dim].shape)
     return out

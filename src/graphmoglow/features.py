@@ -128,22 +128,27 @@ def invert_control(control: np.ndarray) -> np.ndarray:
     return np.concatenate([back, -omega[..., None]], axis=-1)
 
 
-def reverse(clips: np.ndarray) -> np.ndarray:
+def reverse(clips: np.ndarray, before: np.ndarray | None = None) -> np.ndarray:
     """Time reversal with the one-frame shift that reversing a forward difference needs.
 
     Frame t of the result is frame T-1-t of the input.  Its control must move the root from
     input frame T-1-t to T-2-t, i.e. it is the inverse of the input control of frame
     T-2-t (not of frame T-1-t, which is what merely negating the velocities would use).
-    The last reversed frame would need the step to the frame before the clip; it takes the
-    inverse of the input's last control, which keeps ``reverse(reverse(x)) == x`` and does
-    not affect positions inside the clip.  ``to_world(reverse(x), origin=end)`` is
-    ``to_world(x)`` reversed in time, where ``end`` is the input's last root (x, z, theta).
+    The last reversed frame (input frame 0) needs the step to the frame *before* the clip:
+    `before` (..., 3) is that frame's control (the step into frame 0), taken from the data
+    when the clip was cut from a longer one.  Without it the step is estimated at constant
+    velocity from the clip's first control (the closest evidence; the input's last control,
+    a step from the other end of the clip, would be label noise).  So
+    ``reverse(reverse(x))`` is ``x`` except the last frame's control, and
+    ``to_world(reverse(x), origin=end)`` is ``to_world(x)`` reversed in time, where ``end``
+    is the input's last root (x, z, theta).
     """
     clips = np.asarray(clips)
     pose, control = split(clips)
     pose = pose[..., ::-1, :, :]
     inv = invert_control(control)
-    shifted = np.concatenate([inv[..., -2::-1, :], inv[..., -1:, :]], axis=-2)
+    last = invert_control(np.asarray(before, dtype=control.dtype))[..., None, :] if before is not None else inv[..., :1, :]
+    shifted = np.concatenate([inv[..., -2::-1, :], np.broadcast_to(last, inv[..., :1, :].shape)], axis=-2)
     return join(pose, shifted).astype(clips.dtype, copy=False)
 
 

@@ -20,9 +20,9 @@ every node is X_b1, channels 1-2 are transformed).  This is the only reading in 
 Eq. 11's S-GCN on X_b1 convolves a signal that lives on the skeleton graph.
 
 Conditioning of target frame t: the H previous poses (frames t-H..t-1) and the controls of
-frames t-H..t.  MG and SMG feed the flattened standardised history to each coupling's LSTM;
-STMG replaces it with the features of one ST-GCN history encoder shared by all steps
-(Eq. 12).  The history is unfolded inside `log_prob` from the (B, T, D) window, per batch,
+frames t-H..t.  MG feeds the flattened standardised history to each coupling's LSTM; STMG
+replaces it with the features of one ST-GCN history encoder shared by all steps (Eq. 12),
+and SMG uses the same encoder with its temporal convolution off (kernel 1, Sec. IV-B).  The history is unfolded inside `log_prob` from the (B, T, D) window, per batch,
 never for the whole data set.
 
 Missing markers.  `history_mask` (B, T, M), True = observed.  Hidden markers are filled
@@ -74,10 +74,16 @@ class ModelConfig:
         gcn_features: F, S-GCN channels per node (SMG, STMG).
         gcn_layers: S-GCN layers per coupling.
         kernel_scales: D per step; None = the paper's schedule (`nets.graph.kernel_scales`).
-        stgcn_features: ST-GCN channels per node (STMG).
-        stgcn_layers: ST-GCN blocks in the history encoder (STMG).
+        history_net: how the H history poses condition the couplings: "stgcn" (the ST-GCN
+            history block of Eq. 12, shared by all steps) or "flat" (the flattened poses,
+            MoGlow's input).  None = flat for mg, stgcn for smg and stmg: the paper's SMG is
+            STMG "with the temporal convolution turned off" (Sec. IV-B), i.e. the same block
+            with temporal kernel 1; ``model="smg", history_net="flat"`` is the raw-history
+            variant (an ablation).
+        stgcn_features: ST-GCN channels per node (SMG, STMG).
+        stgcn_layers: ST-GCN blocks in the history encoder (SMG, STMG).
         stgcn_scale: kernel scale D of the history encoder's S-GCN.
-        temporal_kernel: ST-GCN temporal kernel (frames).
+        temporal_kernel: ST-GCN temporal kernel (frames) of STMG; SMG's is 1.
         history_dropout: probability that a whole history frame is dropped (training).
         marker_dropout: probability that a history marker is hidden (training; 0 = off).
         mask_fill: "zero" (0 cm, root frame) or "mean" (training mean) for hidden markers.
@@ -96,6 +102,7 @@ class ModelConfig:
     gcn_features: int = 16
     gcn_layers: int = 2
     kernel_scales: Optional[list[int]] = None
+    history_net: Optional[str] = None
     stgcn_features: int = 16
     stgcn_layers: int = 2
     stgcn_scale: int = 1
@@ -110,6 +117,13 @@ class ModelConfig:
     def resolved_layout(self) -> str:
         return self.layout or ("flat" if self.model == "mg" else "graph")
 
+    def resolved_history_net(self) -> str:
+        return self.history_net or ("flat" if self.model == "mg" else "stgcn")
+
+    def resolved_temporal_kernel(self) -> int:
+        """STMG's temporal kernel; 1 (the temporal convolution off) for SMG."""
+        return 1 if self.model == "smg" else self.temporal_kernel
+
     def validate(self) -> None:
         if self.model not in MODELS:
             raise GraphMoGlowError(f"unknown model {self.model!r}; choose one of {', '.join(MODELS)}")
@@ -117,6 +131,10 @@ class ModelConfig:
             raise GraphMoGlowError(f"layout must be 'flat' or 'graph', got {self.layout!r}")
         if self.model != "mg" and self.resolved_layout() != "graph":
             raise GraphMoGlowError(f"{self.model} convolves over the skeleton graph and needs layout='graph'")
+        if self.resolved_history_net() not in ("flat", "stgcn"):
+            raise GraphMoGlowError(f"history_net must be 'flat' or 'stgcn', got {self.history_net!r}")
+        if self.model == "stmg" and self.resolved_history_net() != "stgcn":
+            raise GraphMoGlowError("stmg's history block is the ST-GCN (history_net='stgcn')")
         if self.mask_fill not in ("zero", "mean"):
             raise GraphMoGlowError(f"mask_fill must be 'zero' or 'mean', got {self.mask_fill!r}")
         if self.flow_steps < 1 or self.history < 1 or self.hidden < 1:
@@ -179,10 +197,10 @@ class MotionFlow(nn.Module):
         split = channels // 2 if self.layout == "flat" else 1
         self.nodes, self.channels = nodes, channels
         hist_in = 3 + int(config.mask_channel)
-        if config.model == "stmg":
+        if config.resolved_history_net() == "stgcn":
             self.encoder: Optional[HistoryEncoder] = HistoryEncoder(
                 partition_adjacency(skeleton, config.stgcn_scale), hist_in,
-                config.stgcn_features, config.stgcn_layers, config.temporal_kernel)
+                config.stgcn_features, config.stgcn_layers, config.resolved_temporal_kernel())
             hist_dim = self.encoder.out_dim
         else:
             self.encoder = None

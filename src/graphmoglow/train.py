@@ -397,7 +397,7 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", required=True, help="prepared data folder (graphmoglow prepare)")
     parser.add_argument("--model", required=True, choices=MODELS)
     parser.add_argument("--preset", default="cpu", choices=list(TRAINING_PRESETS),
-                        help="paper = the paper's hyperparameters; cpu = <= 30 min on 2 cores; tiny = seconds")
+                        help="paper = the paper's hyperparameters; cpu = <= 30 min on one core; long = a 115-min budget; tiny = seconds")
     parser.add_argument("--steps", type=int, help="total optimiser steps (overrides the preset)")
     parser.add_argument("--time-budget", type=float, metavar="MINUTES",
                         help="train for this wall-clock budget: the length (and a step-sized schedule) is "

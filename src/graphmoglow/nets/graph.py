@@ -6,9 +6,9 @@ itself; for each hop d = 1..D, subset 2d-1 holds the d-hop neighbours *closer* t
 graph centre than i and subset 2d those *farther* from it.  Distances to the centre are hop
 counts over the whole graph (not truncated at D, which is mmskeleton issue 367's bug that
 makes far joints "infinitely" distant and puts their neighbours in the wrong subset).
-Neighbours at the same distance from the centre as i (possible for d >= 2, e.g. the two hip
-joints seen from each other) go into subset 0 with the node itself, as ST-GCN's "root"
-subset does.  Each subset is row-normalised by its size (the 1 / D_{v_i}(v_j) of Eq. 9).
+Only the node itself forms subset 0: a d-hop neighbour at the same distance from the centre
+as i (possible for d >= 2, e.g. the two hip joints seen from each other) joins the *closer*
+subset of hop d, as ST-GCN does when it merges its "root" and "close" matrices for d >= 1.  Each subset is row-normalised by its size (the 1 / D_{v_i}(v_j) of Eq. 9).
 Nothing here assumes 21 joints: the graph is the skeleton's parent list.
 """
 
@@ -56,9 +56,9 @@ def partition_subsets(skeleton: Skeleton, scale: int) -> np.ndarray:
             d = dist[i, j]
             if d > scale:
                 continue
-            if d == 0 or to_centre[j] == to_centre[i]:
+            if d == 0:
                 member[0, i, j] = True
-            elif to_centre[j] < to_centre[i]:
+            elif to_centre[j] <= to_centre[i]:
                 member[2 * d - 1, i, j] = True
             else:
                 member[2 * d, i, j] = True
