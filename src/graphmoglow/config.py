@@ -53,10 +53,11 @@ class TrainConfig:
         schedule: "noam" (MoGlow's warm-up then 1/sqrt decay, floored at `lr_floor`) or
             "cosine" (warm-up, then a half cosine from `lr` down to `lr_floor` at `steps`:
             a schedule sized to the run's length).
-        time_budget_min: wall-clock budget in minutes (0 = none).  The run times its first
-            steps, sets `steps` to what fits in the budget (so a step-sized schedule such as
-            "cosine" ends with the budget), stores that in its checkpoints, and still stops
-            at the budget if it turns out slower; `--resume` keeps the stored `steps`.
+        time_budget_min: wall-clock budget in minutes (0 = none); the run stops at the
+            budget (or at `steps`, whichever comes first) with a final validation and
+            checkpoint.  Under a step-sized schedule ("cosine") the run first times its
+            first steps and sets `steps` to what fits in the budget, so the schedule ends
+            with the budget; that length is stored and `--resume` keeps it.
     """
 
     preset: str = "paper"

@@ -352,7 +352,9 @@ def train(model_cfg: ModelConfig, train_cfg: TrainConfig, data_dir: str | Path, 
             done = step = step + 1
             now = time.perf_counter()
             wall = r.wall_prev + now - t0
-            if budget_s > 0 and not resume and done == r.start + BUDGET_PROBE_STEPS:
+            if budget_s > 0 and r.cfg.schedule != "noam" and not resume and done == r.start + BUDGET_PROBE_STEPS:
+                # A schedule sized to the run needs its length; Noam's does not, so a Noam run
+                # simply trains until the budget (or `steps`) runs out.
                 per_step = (now - t0) / BUDGET_PROBE_STEPS * 1.05  # 5 %: validation and checkpoints
                 _set_steps(r, max(done, int(budget_s / per_step)))
                 if bar is not None:
