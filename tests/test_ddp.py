@@ -80,3 +80,54 @@ def test_ddp_step_equals_single_process_step(tmp_path):
     for k, v in fresh.state_dict().items():
         moved += int(not torch.allclose(v, ddp_state[k]))
     assert moved > 0
+
+
+def _train_worker(rank: int, world: int, port: int, data: str, out: str):
+    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), WORLD_SIZE=str(world),
+                      LOCAL_RANK=str(rank))
+    torch.set_num_threads(1)
+    from graphmoglow.config import resolve_config
+    from graphmoglow.train import train
+
+    mc, tc = resolve_config("stmg", "tiny", sets=["history_dropout=0"], steps=3)
+    train(mc, tc, data, out, device="cpu", progress=False)
+    dist.destroy_process_group()
+
+
+def test_ddp_through_train_equals_single_process_run(tmp_path):
+    # train() itself under RANK / WORLD_SIZE (as torchrun sets them): 2 gloo processes on
+    # halves of each global batch reproduce the single-process run on the global batch.
+    import csv
+    import socket
+
+    from test_train import make_prepared
+
+    from graphmoglow.config import resolve_config
+    from graphmoglow.train import train
+
+    data = str(make_prepared(tmp_path / "data"))
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    mp.spawn(_train_worker, args=(2, port, data, str(tmp_path / "ddp")), nprocs=2, join=True)
+    mc, tc = resolve_config("stmg", "tiny", sets=["history_dropout=0"], steps=3)
+    train(mc, tc, data, tmp_path / "single", device="cpu", progress=False)
+
+    def losses(run):
+        with open(run / "log.csv", newline="") as f:
+            return [(float(r["train_nll"]), r["val_nll"]) for r in csv.DictReader(f)]
+
+    a, b = losses(tmp_path / "ddp"), losses(tmp_path / "single")
+    assert len(a) == len(b) == 3
+    for (la, va), (lb, vb) in zip(a, b):
+        assert abs(la - lb) < 1e-4 * max(1.0, abs(lb))
+        assert (va == "") == (vb == "") and (va == "" or abs(float(va) - float(vb)) < 1e-4)
+    sa = torch.load(tmp_path / "ddp" / "last.pt", weights_only=True)["model"]
+    sb = torch.load(tmp_path / "single" / "last.pt", weights_only=True)["model"]
+    entries = agree = 0
+    for k in sb:
+        close = torch.isclose(sa[k].float(), sb[k].float(), rtol=1e-4, atol=1e-5)
+        entries, agree = entries + close.numel(), agree + int(close.sum())
+        # Adam turns round-off in a ~0 gradient into +-lr per step: at most 2 * lr * steps apart.
+        assert float((sa[k].float() - sb[k].float()).abs().max()) <= 2 * tc.lr * tc.steps + 1e-6, k
+    assert agree / entries > 0.99

@@ -11,6 +11,7 @@ reproduce and the demo get a trained model back.
 
 from __future__ import annotations
 
+import os
 import random
 from dataclasses import asdict
 from pathlib import Path
@@ -26,6 +27,28 @@ from .skeleton import Skeleton
 
 CHECKPOINT_FORMAT = "graphmoglow-checkpoint"
 CHECKPOINT_VERSION = 1
+
+#: Where shipped models live: the repository's models/ folder (models/README.md is their
+#: card); GRAPHMOGLOW_MODELS points elsewhere.
+SHIPPED_DIR = Path(os.environ.get("GRAPHMOGLOW_MODELS", Path(__file__).resolve().parents[2] / "models"))
+
+
+def shipped_models() -> list[str]:
+    """Names of the shipped models (``--checkpoint NAME`` without a path)."""
+    return sorted(p.stem for p in SHIPPED_DIR.glob("*.pt")) if SHIPPED_DIR.is_dir() else []
+
+
+def resolve_checkpoint(name: str | Path) -> Path:
+    """A checkpoint path as given, or a shipped model's file for a bare name such as
+    ``stmg-bandai2`` (no folder, no suffix, no such file here)."""
+    path = Path(name)
+    if path.exists() or path.parent != Path(".") or path.suffix:
+        return path
+    shipped = SHIPPED_DIR / f"{path.name}.pt"
+    if shipped.is_file():
+        return shipped
+    known = ", ".join(shipped_models()) or f"none in {SHIPPED_DIR}"
+    raise InputFileError(path, f"no such checkpoint, and no shipped model of that name (shipped: {known})")
 
 
 def rng_state() -> dict:
@@ -65,8 +88,9 @@ def save_checkpoint(path: Path, model: MotionFlow, train_cfg: Any, step: int, op
 
 
 def read_checkpoint(path: str | Path, map_location: Any = "cpu") -> dict:
-    """The raw checkpoint dict; a missing, foreign, truncated or too-new file is a user error."""
-    path = Path(path)
+    """The raw checkpoint dict; a missing, foreign, truncated or too-new file is a user error.
+    `path` may name a shipped model (`resolve_checkpoint`)."""
+    path = resolve_checkpoint(path)
     if not path.is_file():
         raise InputFileError(path, "checkpoint not found")
     try:
@@ -109,7 +133,7 @@ def load_checkpoint(path: str | Path, map_location: Any = "cpu") -> tuple[Motion
 
     `info`: model_config, train_config, skeleton (dict), mean, std, step, best_val_nll,
     data (meta summary), wall_s, path."""
-    path = Path(path)
+    path = resolve_checkpoint(path)
     ckpt = read_checkpoint(path, map_location)
     model = model_from(ckpt, path).to(map_location if isinstance(map_location, (str, torch.device)) else "cpu")
     model.eval()
@@ -117,3 +141,17 @@ def load_checkpoint(path: str | Path, map_location: Any = "cpu") -> tuple[Motion
                                      "best_val_nll", "data", "wall_s")}
     info["path"] = str(path)
     return model, info
+
+
+def export_weights(src: str | Path, dst: str | Path, dtype: torch.dtype = torch.bfloat16) -> dict:
+    """A shippable copy of a checkpoint: the weights in `dtype` (floating tensors only; the
+    loader casts them back to float32), configs, skeleton, standardisation, step, best
+    validation NLL, data summary and wall time -- no optimiser, schedule or RNG state.
+    Returns the written dict's metadata (sizes in bytes included after the write)."""
+    ckpt = read_checkpoint(src)
+    weights = {k: (v.to(dtype) if v.is_floating_point() else v) for k, v in ckpt["model"].items()}
+    out = {k: ckpt.get(k) for k in ("format", "format_version", "model_config", "train_config", "skeleton",
+                                     "mean", "std", "step", "best_val_nll", "data", "wall_s")}
+    out.update(model=weights, optimizer=None, scheduler=None, rng=None, weights_dtype=str(dtype).replace("torch.", ""))
+    save_with(Path(dst), lambda tmp: torch.save(out, tmp))
+    return {"step": out["step"], "bytes": Path(dst).stat().st_size, "weights_dtype": out["weights_dtype"]}

@@ -219,6 +219,14 @@ def pick_device(name: str, local_rank: int = 0) -> torch.device:
     return torch.device("cpu")
 
 
+def _global_mean(value: float, world: int, dev: torch.device) -> float:
+    import torch.distributed as dist
+
+    t = torch.tensor([value], dtype=torch.float64, device=dev)
+    dist.all_reduce(t)
+    return float(t) / world
+
+
 def _diff_keys(a: dict, b: dict) -> list[str]:
     return sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
 
@@ -349,6 +357,8 @@ def train(model_cfg: ModelConfig, train_cfg: TrainConfig, data_dir: str | Path, 
                 good = f"{last} (step {saved}), intact" if saved is not None else "none written yet"
                 raise GraphMoGlowError(
                     f"loss is {e.args[0]} at step {step + 1}; stopped. Last good checkpoint: {good}") from None
+            if r.distributed:  # log the global batch's loss, not rank 0's share of it
+                loss = _global_mean(loss, world, r.dev)
             done = step = step + 1
             now = time.perf_counter()
             wall = r.wall_prev + now - t0

@@ -1,0 +1,100 @@
+"""Choose the `map` procedure's settings on the validation split (issue 10), or report them on test.
+
+For one checkpoint: windows of the split (every `--every`-th), the paper's protocol (markers
+hidden in the first H frames) and gaps inside the window, a start from a baseline filler fitted
+on the training split, then `impute.map_impute` for each step size in `--lr` and each
+direction set, scoring the hidden-marker error (cm) after each iteration budget in `--budgets`
+(one run records them all).  Prints a table and writes JSON.
+
+    python scripts/choose_map.py --checkpoint out/long/stmg/best.pt --data prepared/bandai_v2 \
+        --split val --out out/map_val_stmg.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from graphmoglow.baselines import make_filler
+from graphmoglow.checkpoint import load_checkpoint
+from graphmoglow.data import load_prepared
+from graphmoglow.impute import MapConfig, map_impute
+from graphmoglow.masks import parse_mask
+from graphmoglow.metrics.errors import hidden_marker_error
+
+SETTINGS = ("right_arm", "left_leg", "right_arm+left_leg", "random4")
+
+
+def masks_for(kind: str, spec: str, n: int, t_len: int, m: int, h: int, skel, fps: float, seed: int) -> np.ndarray:
+    """'paper': hidden in the first H frames; 'gapS': a gap of S seconds centred in the window."""
+    setting = parse_mask(spec, skel)
+    if kind == "paper":
+        return setting.build(n, t_len, m, seed=seed, default_span=(0, h))
+    length = int(round(float(kind[3:]) * fps))
+    a = (t_len - length) // 2
+    return setting.build(n, t_len, m, seed=seed, default_span=(a, a + length))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--checkpoint", required=True)
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--split", default="val", choices=["val", "test"])
+    ap.add_argument("--every", type=int, default=3, help="use every k-th window of the split")
+    ap.add_argument("--kinds", default="paper,gap0.5,gap1", help="paper and/or gapS (S seconds)")
+    ap.add_argument("--settings", default=",".join(SETTINGS))
+    ap.add_argument("--start", default="gaussian", help="baseline filler the optimisation starts from")
+    ap.add_argument("--lr", default="0.1,0.3", help="Adam step sizes (cm)")
+    ap.add_argument("--directions", default="both")
+    ap.add_argument("--anchor", type=float, default=0.0)
+    ap.add_argument("--bone", type=float, default=0.0)
+    ap.add_argument("--budgets", default="10,20,40,60")
+    ap.add_argument("--bf16", action="store_true")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", required=True)
+    args = ap.parse_args()
+
+    model, info = load_checkpoint(args.checkpoint)
+    data = load_prepared(args.data)
+    skel, fps, h = data.skeleton, data.fps, model.history
+    clips = data.windows(args.split)[:: args.every].astype(np.float32)
+    n, t_len, _ = clips.shape
+    m = skel.n_joints
+    start_filler = make_filler(args.start).fit(data.windows("train"))
+    budgets = tuple(int(b) for b in args.budgets.split(","))
+    rows = []
+    for kind in args.kinds.split(","):
+        for spec in args.settings.split(","):
+            hidden = masks_for(kind, spec, n, t_len, m, h, skel, fps, args.seed)
+            start = start_filler.fill(clips, hidden)
+            base = hidden_marker_error(start, clips, hidden)["mean_cm"]
+            for lr in (float(x) for x in args.lr.split(",")):
+                for directions in args.directions.split(","):
+                    cfg = MapConfig(steps=max(budgets), lr=lr, directions=directions, anchor=args.anchor,
+                                    bone=args.bone, tol=-1.0, bf16=args.bf16)
+                    t0 = time.perf_counter()
+                    out, rep = map_impute(model, clips, hidden, start, cfg, record=tuple(b - 1 for b in budgets))
+                    wall = time.perf_counter() - t0
+                    errs = {b: hidden_marker_error(rep.snapshots[b - 1], clips, hidden)["mean_cm"] for b in budgets}
+                    row = {"kind": kind, "setting": spec, "start": args.start, "start_cm": base, "lr": lr,
+                           "directions": directions, "anchor": args.anchor, "bone": args.bone,
+                           "error_cm_by_steps": errs, "wall_s": wall, "n_windows": n,
+                           "objective_gain_nats": float(np.mean(rep.final_objective - rep.start_objective))}
+                    rows.append(row)
+                    print(f"{kind:7s} {spec:20s} start {base:.3f} | lr {lr:<4} {directions:7s} | "
+                          + " ".join(f"{b}:{e:.3f}" for b, e in errs.items()) + f" | {wall:.0f} s", flush=True)
+    meta = {"checkpoint": str(Path(args.checkpoint).resolve()), "step": info["step"], "split": args.split,
+            "every": args.every, "torch_threads": torch.get_num_threads(), "rows": rows}
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(meta, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,265 @@
+"""Exact-likelihood gap filling (``reconstruct --procedure map``): the missing entries that
+maximise the flow's log-likelihood of the take.
+
+Where it sits: `reconstruct` calls `map_impute` with a trained flow (`models.MotionFlow`), a
+take (N, T, D) in cm, its hidden markers (N, T, M) and a start (a cheap fill: the ``fill``
+procedure or a baseline).  A normalizing flow gives the exact log-likelihood
+sum_t log p(x_t | x_{t-H..t-1}, controls), so the hidden entries X_m are found by gradient
+ascent on it through the flow, every observed entry and every control fixed:
+
+    X_m* = argmax  log p_fwd(take) [+ log p_rev(reversed take)] - priors
+
+* forward term: the model's log-likelihood of the frames t >= H;
+* reverse term (``directions="both"``, for models trained with time reversal): the same on the
+  reversed take (`features.reverse`, with the true step into the cropped window where the take
+  has one), which gives the first H frames -- conditioning only in the forward term -- a
+  likelihood of their own;
+* priors (optional): ``anchor`` * |X - start|^2 (cm^2) keeps the solution near its start,
+  ``bone`` * sum of squared bone-length deviations (cm^2) from each take's observed bone
+  lengths keeps the skeleton rigid.
+
+Cost: only frames whose likelihood depends on a hidden entry are scored.  Each take is cropped
+to the span of its hidden frames plus H frames on both sides (the training windows start from
+a zero recurrent state too, so a crop is in distribution), and the crops of a batch share one
+length.  Adam with a step size in cm; the best iterate per take (by the objective) is kept, so
+the result is never worse than the start *by the objective*; whether it is better by the error
+against ground truth is what docs/RESULTS.md measures (choose the settings on validation).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from .errors import GraphMoGlowError
+from .features import n_joints_of, reverse, split
+
+DIRECTIONS = ("forward", "both")
+
+
+@dataclass
+class MapConfig:
+    """Settings of `map_impute` (the CLI's ``--map-*`` flags share these defaults).
+
+    Arguments:
+        steps: Adam iterations at most.
+        lr: Adam's step size (cm).
+        directions: "forward" or "both" (forward + time-reversed likelihood).
+        anchor: weight (nats per cm^2) of |X - start|^2.
+        bone: weight (nats per cm^2) of the squared bone-length deviations.
+        tol: early stop when no take's objective improved by more than `tol` nats per hidden
+            entry over the last `patience` iterations.
+        patience: see `tol`.
+        batch_size: takes optimised together.
+        bf16: bfloat16 autocast in the model's LSTMs / graph convolutions.
+        progress: a tqdm bar over batches.
+    """
+
+    steps: int = 100
+    lr: float = 0.5
+    directions: str = "both"
+    anchor: float = 0.0
+    bone: float = 0.0
+    tol: float = 1e-4
+    patience: int = 10
+    batch_size: int = 64
+    bf16: bool = False
+    progress: bool = False
+
+    def validate(self) -> None:
+        if self.directions not in DIRECTIONS:
+            raise GraphMoGlowError(f"map directions must be one of {', '.join(DIRECTIONS)}, got {self.directions!r}")
+        if self.steps < 0 or self.lr <= 0 or self.batch_size < 1 or self.patience < 1:
+            raise GraphMoGlowError("map needs steps >= 0, lr > 0, batch_size >= 1, patience >= 1")
+        if self.anchor < 0 or self.bone < 0:
+            raise GraphMoGlowError("map prior weights must be >= 0")
+
+
+@dataclass
+class MapReport:
+    """What the optimisation did: per take the objective (nats) at the start and at the end,
+    and the iterations run per batch."""
+
+    start_objective: np.ndarray
+    final_objective: np.ndarray
+    iterations: list[int] = field(default_factory=list)
+    #: iteration -> (N, T, D) the result had the run stopped there (``record=`` of `map_impute`)
+    snapshots: dict[int, np.ndarray] = field(default_factory=dict)
+
+
+def _crops(hidden: np.ndarray, h: int) -> tuple[np.ndarray, int]:
+    """Start frame per take and the shared crop length: the span of hidden frames +- H."""
+    n, t_len, _ = hidden.shape
+    any_t = hidden.any(axis=2)
+    first = np.where(any_t.any(1), any_t.argmax(1), 0)
+    last = np.where(any_t.any(1), t_len - any_t[:, ::-1].argmax(1), 0)
+    length = int(min(t_len, max(int((last - first).max(initial=0)) + 2 * h, h + 1)))
+    starts = np.clip(first - h, 0, t_len - length)
+    return starts.astype(np.int64), length
+
+
+def _bone_pairs(parents: Any) -> tuple[np.ndarray, np.ndarray]:
+    child = np.array([j for j, p in enumerate(parents) if p >= 0], dtype=np.int64)
+    return child, np.array([parents[j] for j in child], dtype=np.int64)
+
+
+def map_impute(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndarray,
+               config: MapConfig | None = None, record: tuple[int, ...] = ()) -> tuple[np.ndarray, MapReport]:
+    """Fill the hidden markers of `clips` by maximising the take's log-likelihood.
+
+    Arguments:
+        model: a trained `MotionFlow` (its device and dtype are used throughout).
+        clips: (N, T, D) features, cm; hidden entries are ignored.
+        hidden: (N, T, M) bool, True = hidden.
+        start: (N, T, D) a complete take to start from (its observed entries are ignored).
+        config: `MapConfig`.
+        record: iterations at which to keep the best iterate so far (``report.snapshots``):
+            one run then scores several iteration budgets (for choosing `steps` on validation).
+
+    Returns the filled clips (observed entries and controls bit-identical to `clips`) and a
+    `MapReport`.
+    """
+    cfg = config or MapConfig()
+    cfg.validate()
+    clips = np.asarray(clips)
+    n, t_len, d = clips.shape
+    m = n_joints_of(d)
+    if hidden.shape != (n, t_len, m) or start.shape != clips.shape:
+        raise GraphMoGlowError(f"map: hidden {hidden.shape} / start {start.shape} do not fit clips {clips.shape}")
+    h = model.history
+    if t_len <= h:
+        raise GraphMoGlowError(f"map needs takes longer than the history ({h} frames), got {t_len}")
+    if not np.isfinite(split(start)[0][hidden]).all():
+        raise GraphMoGlowError("map: the start holds NaN/inf at hidden markers")
+    out = clips.copy()
+    report = MapReport(np.zeros(n), np.zeros(n))
+    if not hidden.any():
+        return out, report
+    starts, length = _crops(hidden, h)
+    child, parent = _bone_pairs(model.skeleton.parents)
+    batches = range(0, n, cfg.batch_size)
+    if cfg.progress:
+        from tqdm import tqdm
+
+        batches = tqdm(batches, desc="map", unit="batch", total=len(range(0, n, cfg.batch_size)))
+    was_training = model.training
+    grads = [p.requires_grad for p in model.parameters()]
+    model.eval()
+    for p in model.parameters():
+        p.requires_grad_(False)
+    bf16_before = getattr(model, "_bf16", False)
+    if hasattr(model, "set_bf16"):
+        model.set_bf16(cfg.bf16)
+    try:
+        for b0 in batches:
+            sl = slice(b0, min(n, b0 + cfg.batch_size))
+            filled, obj0, obj1, iters, snaps = _optimise(model, clips[sl], hidden[sl], start[sl], starts[sl],
+                                                         length, (child, parent), cfg, record)
+            _merge(out, sl, hidden, filled, m)
+            for k, poses in snaps.items():
+                if k not in report.snapshots:
+                    report.snapshots[k] = clips.copy()
+                _merge(report.snapshots[k], sl, hidden, poses, m)
+            report.start_objective[sl], report.final_objective[sl] = obj0, obj1
+            report.iterations.append(iters)
+    finally:
+        for p, g in zip(model.parameters(), grads):
+            p.requires_grad_(g)
+        if hasattr(model, "set_bf16"):
+            model.set_bf16(bf16_before)
+        model.train(was_training)
+    return out, report
+
+
+def _merge(out: np.ndarray, sl: slice, hidden: np.ndarray, poses: np.ndarray, m: int) -> None:
+    """Write the hidden entries of `poses` (B, T, M, 3) into rows `sl` of `out` (N, T, D)."""
+    pose = split(out[sl])[0].copy()
+    pose[hidden[sl]] = poses[hidden[sl]]
+    out[sl, :, : 3 * m] = pose.reshape(*pose.shape[:2], 3 * m)
+
+
+def _optimise(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndarray, starts: np.ndarray,
+              length: int, bones: tuple[np.ndarray, np.ndarray], cfg: MapConfig, record: tuple[int, ...] = ()):
+    """One batch: returns the (B, T, M, 3) poses (filled where hidden), the start and final
+    objectives per take, the iterations run and the recorded snapshots."""
+    b, t_len, d = clips.shape
+    m = n_joints_of(d)
+    ref = model.mean
+    dev, dt = ref.device, ref.dtype
+    frames = starts[:, None] + np.arange(length)[None]  # (B, L) frame of each crop position
+    rows = np.arange(b)[:, None]
+    crop = clips[rows, frames]  # (B, L, D)
+    crop_hidden = hidden[rows, frames]  # (B, L, M)
+    pose_obs = split(crop)[0]
+    pose_start = np.where(crop_hidden[..., None], split(start[rows, frames])[0], pose_obs)
+    control = torch.as_tensor(split(crop)[1], device=dev, dtype=dt)
+    rev_control = None
+    if cfg.directions == "both":
+        before = np.where((starts > 0)[:, None], split(clips[np.arange(b), np.maximum(starts - 1, 0)])[1], np.nan)
+        rev = np.stack([reverse(crop[i], before=None if starts[i] == 0 else before[i]) for i in range(b)])
+        rev_control = torch.as_tensor(split(rev)[1], device=dev, dtype=dt)
+    mask = torch.as_tensor(crop_hidden, device=dev)[..., None]
+    obs = torch.as_tensor(pose_obs, device=dev, dtype=dt)
+    x0 = torch.as_tensor(pose_start, device=dev, dtype=dt)
+    param = x0.clone().requires_grad_(True)
+    child, parent = (torch.as_tensor(a, device=dev) for a in bones)
+    # Reference bone lengths: each take's median over frames where both ends are observed.
+    seen = ~(crop_hidden[:, :, child.cpu().numpy()] | crop_hidden[:, :, parent.cpu().numpy()])
+    lengths = np.linalg.norm(pose_obs[:, :, child.cpu().numpy()] - pose_obs[:, :, parent.cpu().numpy()], axis=-1)
+    ref_len = np.nanmedian(np.where(seen, lengths, np.nan), axis=1)
+    ref_len = torch.as_tensor(np.nan_to_num(ref_len, nan=0.0), device=dev, dtype=dt)
+    bone_known = torch.as_tensor(seen.any(axis=1), device=dev)
+    n_hidden = max(1, int(crop_hidden.sum()) * 3)
+
+    def objective(p: torch.Tensor) -> torch.Tensor:
+        pose = torch.where(mask, p, obs)
+        flat = pose.reshape(b, length, 3 * m)
+        total = model.log_prob(torch.cat([flat, control], dim=-1)).sum(dim=1)
+        if rev_control is not None:
+            total = total + model.log_prob(torch.cat([flat.flip(1), rev_control], dim=-1)).sum(dim=1)
+        if cfg.anchor > 0:
+            total = total - cfg.anchor * ((p - x0) ** 2 * mask).sum(dim=(1, 2, 3))
+        if cfg.bone > 0:
+            dev_len = (pose[:, :, child] - pose[:, :, parent]).norm(dim=-1) - ref_len[:, None]
+            total = total - cfg.bone * (dev_len**2 * bone_known[:, None]).sum(dim=(1, 2))
+        return total  # (B,) nats
+
+    opt = torch.optim.Adam([param], lr=cfg.lr)
+    best = param.detach().clone()
+    best_obj = torch.full((b,), -torch.inf, device=dev, dtype=dt)
+    obj0 = None
+    snaps: dict[int, np.ndarray] = {}
+    history: list[float] = []
+    iters = 0
+    for it in range(cfg.steps + 1):
+        last = it == cfg.steps
+        with torch.set_grad_enabled(not last):
+            obj = objective(param)  # scores the current iterate
+        value = obj.detach()
+        if obj0 is None:
+            obj0 = value.clone()
+        better = value > best_obj
+        best = torch.where(better[:, None, None, None], param.detach(), best)
+        best_obj = torch.where(better, value, best_obj)
+        history.append(float(best_obj.sum()))
+        if it in record:
+            snaps[it] = torch.where(mask, best, obs).detach().cpu().numpy()
+        converged = len(history) > cfg.patience and (history[-1] - history[-1 - cfg.patience]) / n_hidden < cfg.tol
+        if last or converged:
+            break
+        opt.zero_grad(set_to_none=True)
+        (-obj.sum()).backward()
+        opt.step()
+        iters = it + 1
+    def uncrop(crop_pose: np.ndarray) -> np.ndarray:
+        full = split(clips.copy())[0]
+        full[rows, frames] = crop_pose
+        return full
+
+    pose = torch.where(mask, best, obs).detach().cpu().numpy()
+    for k in record:  # stopped early: later budgets end where the run ended
+        snaps.setdefault(k, pose)
+    return uncrop(pose), obj0.cpu().numpy(), best_obj.cpu().numpy(), iters, {k: uncrop(v) for k, v in snaps.items()}

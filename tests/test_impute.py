@@ -1,0 +1,86 @@
+"""`impute.map_impute`: the exact-likelihood gap fill (`reconstruct --procedure map`)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from graphmoglow.errors import GraphMoGlowError
+from graphmoglow.features import split
+from graphmoglow.impute import MapConfig, _crops, map_impute
+
+from gen_fixtures import tiny_model
+
+
+def _take(model, data, hide_frames=slice(0, 4), joints=(18, 19, 20)):
+    clips = data[:4].astype(np.float32)
+    hidden = np.zeros(clips.shape[:2] + (model.n_joints,), dtype=bool)
+    hidden[:, hide_frames, list(joints)] = True
+    start = clips.copy()
+    pose = split(start)[0]
+    pose[hidden] += 3.0  # a start 3 cm off in every coordinate
+    start[..., : model.pose_dim] = pose.reshape(*pose.shape[:2], -1)
+    return clips, hidden, start
+
+
+def test_crops_cover_hidden_frames_plus_history_on_both_sides():
+    hidden = np.zeros((3, 40, 2), dtype=bool)
+    hidden[0, 0:5, 0] = True      # at the start: crop [0, 13)
+    hidden[1, 20:25, 1] = True    # inside: [16, 29)
+    hidden[2, 36:40, 0] = True    # at the end: clamped to [27, 40)
+    starts, length = _crops(hidden, 4)
+    assert length == 5 + 2 * 4
+    assert starts.tolist() == [0, 16, 27]
+
+
+@pytest.mark.parametrize("kind", ["mg", "stmg"])
+def test_map_raises_the_likelihood_and_keeps_observed_entries(kind):
+    model, data = tiny_model(kind)
+    clips, hidden, start = _take(model, data)
+    out, rep = map_impute(model, clips, hidden, start, MapConfig(steps=15, lr=0.3))
+    pose_in, pose_out = split(clips)[0], split(out)[0]
+    assert np.array_equal(pose_out[~hidden], pose_in[~hidden])           # observed: bit-identical
+    assert np.array_equal(split(out)[1], split(clips)[1])                # controls too
+    assert not np.array_equal(pose_out[hidden], split(start)[0][hidden])  # it moved
+    assert np.isfinite(out).all()
+    assert (rep.final_objective > rep.start_objective).all()
+    # The reported objective is the take's log-likelihood at the result (forward + reverse).
+    assert out.dtype == clips.dtype
+
+
+def test_map_objective_matches_the_model_likelihood_of_the_crop():
+    model, data = tiny_model("mg")
+    clips, hidden, start = _take(model, data)
+    _, rep = map_impute(model, clips, hidden, start, MapConfig(steps=0, directions="forward"))
+    starts, length = _crops(hidden, model.history)
+    full = clips.copy()
+    pose = split(full)[0]
+    pose[hidden] = split(start)[0][hidden]
+    full[..., : model.pose_dim] = pose.reshape(*pose.shape[:2], -1)
+    with torch.no_grad():
+        ref = model.log_prob(torch.from_numpy(full[:, starts[0] : starts[0] + length])).sum(1).numpy()
+    np.testing.assert_allclose(rep.start_objective, ref, rtol=1e-5)
+
+
+def test_map_runs_in_the_models_dtype():
+    model, data = tiny_model("stmg")
+    model = model.double()
+    clips, hidden, start = _take(model, data)
+    out, rep = map_impute(model, clips.astype(np.float64), hidden, start.astype(np.float64), MapConfig(steps=3))
+    assert out.dtype == np.float64 and rep.final_objective.dtype == np.float64
+
+
+def test_map_bad_input_and_nothing_hidden():
+    model, data = tiny_model("mg")
+    clips, hidden, start = _take(model, data)
+    bad = start.copy()
+    bad[0, 0, 18 * 3] = np.nan
+    with pytest.raises(GraphMoGlowError, match="NaN"):
+        map_impute(model, clips, hidden, bad)
+    with pytest.raises(GraphMoGlowError, match="do not fit"):
+        map_impute(model, clips, hidden[:, :5], start)
+    with pytest.raises(GraphMoGlowError, match="directions"):
+        map_impute(model, clips, hidden, start, MapConfig(directions="sideways"))
+    out, _ = map_impute(model, clips, np.zeros_like(hidden), start)
+    assert np.array_equal(out, clips)
