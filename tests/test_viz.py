@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import sys
+
+import imageio_ffmpeg
 import numpy as np
 import pytest
 from PIL import Image
@@ -9,7 +12,7 @@ from PIL import Image
 from graphmoglow import skeleton as sk
 from graphmoglow.cli import main
 from graphmoglow.sampling import save_sequence
-from graphmoglow.viz import FILLED, render_strip
+from graphmoglow.viz import FILLED, render_animation, render_strip
 
 from motion_fixtures import walking_clips
 
@@ -37,6 +40,29 @@ def test_render_gif_and_strip(tmp_path, rng, capsys):
     red = np.array([int(FILLED[i : i + 2], 16) for i in (1, 3, 5)])
     assert (np.abs(rgb - red).sum(axis=1) < 30).sum() > 20  # the filled right arm is drawn red
     assert not list(tmp_path.glob(".*tmp*"))  # no temporary files left behind
+
+
+def test_render_mp4_reads_back(tmp_path, rng, monkeypatch, capsys):
+    """MP4 through imageio-ffmpeg's bundled binary, with no ffmpeg on PATH: 7 frames of 160 x 160."""
+    monkeypatch.setenv("PATH", str(tmp_path / "empty"))  # no system ffmpeg can be found
+    clips = walking_clips(1, 7, rng)[0]
+    out = tmp_path / "a.mp4"
+    render_animation(clips, sk.BANDAI21, out, dpi=40)  # the figure is 4 x 4 inches
+    assert imageio_ffmpeg.count_frames_and_secs(str(out))[0] == 7
+    reader = imageio_ffmpeg.read_frames(str(out))
+    meta = next(reader)  # the first item is the stream's metadata
+    assert tuple(meta["size"]) == (160, 160)
+    frames = [np.frombuffer(f, np.uint8).reshape(160, 160, 3) for f in reader]
+    assert len(frames) == 7
+    assert (np.abs(frames[3].astype(int) - 255).sum(axis=-1) > 100).sum() > 50  # a figure was drawn
+    assert not list(tmp_path.glob(".*tmp*"))
+    src = tmp_path / "seq.npz"
+    _write(src, rng)
+    assert main(["render", str(src), "--out", str(tmp_path / "b.mp4")]) == 0
+    assert imageio_ffmpeg.count_frames_and_secs(str(tmp_path / "b.mp4"))[0] == 12
+    monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # neither the wheel nor PATH has one
+    assert main(["render", str(src), "--out", str(tmp_path / "c.mp4")]) == 2
+    assert "no ffmpeg for MP4: pip install imageio-ffmpeg" in capsys.readouterr().err
 
 
 def test_strip_without_mask_has_no_red(tmp_path, rng):

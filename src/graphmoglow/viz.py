@@ -8,7 +8,8 @@ observed) frames blue, generated frames orange, and markers that were hidden or 
 and filled in by the model (``mask``) red, so a reconstruction shows exactly what changed.
 ``--strip OUT.png`` draws every 10th frame side by side (like the paper's Figs. 4 and 5).
 
-GIFs are written through Pillow, MP4 through ffmpeg only where ``ffmpeg`` is on PATH; both
+GIFs are written through Pillow, MP4 (H.264) through the ffmpeg binary that the
+``imageio-ffmpeg`` wheel bundles (`ffmpeg_executable`), so no system ffmpeg is needed; both
 atomically.  Matplotlib runs on the Agg backend with a small figure to stay fast.
 """
 
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import shutil
+from contextlib import nullcontext
 from pathlib import Path
 
 import matplotlib
@@ -37,6 +39,19 @@ def _bone_colours(skeleton: Skeleton, mask_t: np.ndarray, generated_t: bool) -> 
     """A bone is red if its child marker was hidden / filled, else the frame's colour."""
     base = GENERATED if generated_t else REAL
     return [FILLED if mask_t[c] else base for _, c in skeleton.bones]
+
+
+def ffmpeg_executable() -> str:
+    """Path of an ffmpeg binary for MP4: imageio-ffmpeg's bundled one, else ``ffmpeg`` on PATH."""
+    try:
+        import imageio_ffmpeg
+
+        return str(imageio_ffmpeg.get_ffmpeg_exe())
+    except (ImportError, RuntimeError):  # not installed / no binary for this platform
+        found = shutil.which("ffmpeg")
+        if found is None:
+            raise GraphMoGlowError("no ffmpeg for MP4: pip install imageio-ffmpeg, or write a .gif instead") from None
+        return found
 
 
 def world_of(clips: np.ndarray, origin: np.ndarray | None) -> np.ndarray:
@@ -61,8 +76,7 @@ def render_animation(
     suffix = out.suffix.lower()
     if suffix not in (".gif", ".mp4"):
         raise GraphMoGlowError(f"{out}: output must end in .gif or .mp4")
-    if suffix == ".mp4" and shutil.which("ffmpeg") is None:
-        raise GraphMoGlowError(f"{out}: ffmpeg is not installed; write a .gif instead")
+    ffmpeg = ffmpeg_executable() if suffix == ".mp4" else None  # fail before drawing
     t_len, m = clips.shape[0], skeleton.n_joints
     mask = np.zeros((t_len, m), bool) if mask is None else mask
     generated = np.zeros(t_len, bool) if generated is None else generated
@@ -98,12 +112,15 @@ def render_animation(
         return [*lines, dots, label]
 
     anim = animation.FuncAnimation(fig, draw, frames=t_len, blit=False)
-    if suffix == ".gif":
+    if ffmpeg is None:
         writer: animation.AbstractMovieWriter = animation.PillowWriter(fps=fps)
     else:
-        writer = animation.FFMpegWriter(fps=fps)
+        writer = animation.FFMpegWriter(fps=fps, codec="h264")  # matplotlib adds -pix_fmt yuv420p
+    # The writer reads the binary's path from rcParams when it starts; set it for this save only.
+    path_rc = matplotlib.rc_context({"animation.ffmpeg_path": ffmpeg}) if ffmpeg else nullcontext()
     try:
-        save_with(out, lambda tmp: anim.save(str(tmp), writer=writer, dpi=dpi))
+        with path_rc:
+            save_with(out, lambda tmp: anim.save(str(tmp), writer=writer, dpi=dpi))
     finally:
         plt.close(fig)
 
@@ -152,7 +169,7 @@ def render_strip(
 
 def add_render_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("input", help="sequence file (.npz) from generate / reconstruct, or any npz with 'clips'")
-    p.add_argument("--out", help="animation to write: .gif (Pillow) or .mp4 (needs ffmpeg)")
+    p.add_argument("--out", help="animation to write: .gif (Pillow) or .mp4 (imageio-ffmpeg's ffmpeg)")
     p.add_argument("--index", type=int, default=0, help="which sequence of the file (default 0)")
     p.add_argument("--strip", help="also write every 10th frame side by side to this .png")
     p.add_argument("--every", type=int, default=10, help="frame step of --strip (default 10)")
