@@ -125,3 +125,53 @@ def test_bad_options_exit_2(bvh_dir, tmp_path, capsys, args, message):
     assert _prepare(bvh_dir, "--out", tmp_path / "prep", "--workers", "1", *args) == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "prep").exists()
+
+
+def test_eval_only_folder(bvh_dir, tmp_path, capsys):
+    """--eval-only (= --split 0,0,1): every clip in test, statistics of the test clips, marked."""
+    out = tmp_path / "eval"
+    assert _prepare(bvh_dir, "--out", out, "--eval-only", "--workers", "1") == 0
+    assert "evaluation only" in capsys.readouterr().out
+    data = load_prepared(out)
+    meta = data.meta
+    assert meta["eval_only"] is True and meta["stats_from"] == "test" and meta["split_fractions"] == [0, 0, 1]
+    assert [len(data.clip_names(s)) for s in ("train", "val", "test")] == [0, 0, 9]
+    assert len(data.windows("train")) == 0 and len(data.windows("test")) > 0
+    frames = data.split("test")["frames"].astype(np.float64)
+    np.testing.assert_allclose(data.mean, frames.mean(0), rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(data.std, np.maximum(frames.std(0), 1e-3), rtol=1e-5, atol=1e-6)
+    same = tmp_path / "same"
+    assert _prepare(bvh_dir, "--out", same, "--split", "0,0,1", "--workers", "1") == 0
+    other = json.loads((same / "meta.json").read_text())
+    assert {k: v for k, v in other.items() if k != "sources"} == {k: v for k, v in meta.items() if k != "sources"}
+    capsys.readouterr()
+    assert _prepare(bvh_dir, "--out", tmp_path / "x", "--eval-only", "--split", "0.5,0,0.5") == 2
+    assert "--eval-only means no training split; it contradicts --split 0.5,0,0.5" in capsys.readouterr().err
+    assert _prepare(bvh_dir, "--out", tmp_path / "normal", "--workers", "1") == 0
+    normal = load_prepared(tmp_path / "normal").meta
+    assert normal["eval_only"] is False and normal["stats_from"] == "train"
+
+
+def test_eval_only_folder_cannot_train_but_seeds_generation(bvh_dir, tmp_path, capsys):
+    from gen_fixtures import tiny_model, write_checkpoint
+
+    from graphmoglow.sampling import load_sequence
+
+    out = tmp_path / "eval"
+    assert _prepare(bvh_dir, "--out", out, "--eval-only", "--workers", "1") == 0
+    capsys.readouterr()
+    assert main(["train", "--data", str(out), "--model", "mg", "--preset", "tiny", "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert "train.npz" in err and "has no training windows (an evaluation-only folder" in err
+    assert not (tmp_path / "run" / "last.pt").exists()
+    model, _ = tiny_model("mg")
+    ckpt = tmp_path / "tiny.pt"
+    write_checkpoint(ckpt, model)
+    gen = tmp_path / "gen.npz"
+    assert main(["generate", "--checkpoint", str(ckpt), "--data", str(out), "--frames", "6", "--seeds", "3",
+                 "--out", str(gen)]) == 0
+    seq = load_sequence(gen)
+    assert seq.clips.shape == (3, model.history + 6, 66) and np.isfinite(seq.clips).all()
+    assert set(seq.header["seed_clips"]) <= set(load_prepared(out).clip_names("test"))
+    assert seq.generated[:, model.history:].all() and not seq.generated[:, : model.history].any()

@@ -8,7 +8,9 @@ root-local pose, controls).  Then clips are split (by clip, seeded, optional hol
 file-name pattern), windows are indexed (`graphmoglow.data`), statistics are taken over the
 augmented training windows and everything is written through `atomic.atomic_dir`, so a
 failed run leaves an existing output folder as it was.  The folder layout is fixed in
-docs/CONTRACTS.md.
+docs/FORMATS.md.  A training fraction of 0 (``--split 0,0,1`` or ``--eval-only``) makes an
+evaluation-only folder: it seeds generation and feeds reconstruction but cannot train, and
+its meta.json statistics are those of its own clips (``"eval_only": true``, ``"stats_from"``).
 
 Files are read by a small process pool (2 workers by default: parsing and FK are the cost).
 A malformed file aborts the run with one line naming file and line, before anything is
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import fnmatch
+from collections import Counter
 import json
 import multiprocessing
 import sys
@@ -32,7 +35,7 @@ import numpy as np
 from . import features as F
 from . import skeleton as S
 from .atomic import atomic_dir
-from .data import SPLITS, SplitArrays, augmented_stats, load_prepared, split_clips, window_stride
+from .data import SPLITS, STD_FLOOR, SplitArrays, augmented_stats, load_prepared, split_clips, window_stride
 from .errors import GraphMoGlowError, InputFileError
 
 FORMAT_VERSION = 1
@@ -55,7 +58,7 @@ class PrepareConfig:
         fps: target frame rate.
         window: frames per window (>= 11).
         overlap: fraction of a window shared by consecutive windows, [0, 1).
-        split: train, val, test fractions of the clips.
+        split: train, val, test fractions of the clips; a train fraction of 0 = `eval_only`.
         holdout: fnmatch pattern on the file name; matching clips go to test only.
         seed: seed of the clip shuffle.
         input_fps: frame rate of npz inputs (they do not record it).
@@ -79,6 +82,11 @@ class PrepareConfig:
     facing_sigma_s: float = F.FACING_SIGMA_S
     skip_bad: bool = False
     workers: int = 2
+
+    @property
+    def eval_only(self) -> bool:
+        """No training split: the folder only seeds generation and feeds reconstruction."""
+        return self.split[0] == 0
 
     def check(self) -> None:
         if self.window < MIN_WINDOW:
@@ -269,52 +277,34 @@ def prepare(cfg: PrepareConfig) -> dict[str, Any]:
         )
         for s, idx in assignment.items()
     }
-    mean, std = augmented_stats(arrays["train"].clips, skel)
+    if cfg.eval_only:  # nothing to train on: statistics of the evaluation clips, for reference
+        used = [s for s in ("val", "test") if len(arrays[s].frames)]
+        stats_from = "+".join(used)
+        frames = np.concatenate([arrays[s].frames for s in used]).astype(np.float64)
+        mean, std = frames.mean(0), np.maximum(frames.std(0), STD_FLOOR)
+        stats_note = f"per-channel mean/std over every frame of the {stats_from} clips (no training split; not augmented)"
+    else:
+        stats_from = "train"
+        mean, std = augmented_stats(arrays["train"].clips, skel)
+        stats_note = "per-channel mean/std over the training windows plus their mirrored, time-reversed and mirrored+reversed copies"
 
-    counts = {}
-    short = {}
-    for s, a in arrays.items():
-        counts[s] = {
-            "clips": int(len(a.clip_lengths)),
-            "windows": int(len(a.clips)),
-            "frames": int(a.clip_lengths.sum()),
-            "minutes": round(float(a.clip_lengths.sum()) / cfg.fps / 60.0, 3),
-        }
-        short[s] = [str(a.clip_names[i]) for i in np.flatnonzero(a.clip_lengths < cfg.window)]
+    counts = {s: {"clips": int(len(a.clip_lengths)), "windows": int(len(a.clips)), "frames": int(a.clip_lengths.sum()),
+                  "minutes": round(float(a.clip_lengths.sum()) / cfg.fps / 60.0, 3)} for s, a in arrays.items()}
+    short = {s: [str(a.clip_names[i]) for i in np.flatnonzero(a.clip_lengths < cfg.window)] for s, a in arrays.items()}
     bone_cv = np.array([c.bone_std / np.maximum(c.bone_mean, 1e-9) for c in clips])
-    scales: dict[str, int] = {}
-    for c in clips:
-        scales[f"{c.scale:g}"] = scales.get(f"{c.scale:g}", 0) + 1
+    scales = dict(Counter(f"{c.scale:g}" for c in clips))
     meta = {
-        "version": FORMAT_VERSION,
-        "skeleton": skel.to_dict(),
-        "fps": cfg.fps,
-        "units": "cm",
-        "window": cfg.window,
-        "overlap": cfg.overlap,
-        "stride": window_stride(cfg.window, cfg.overlap),
-        "conventions": (F.__doc__ or "").strip(),
-        "facing_sigma_s": cfg.facing_sigma_s,
-        "mean": [float(v) for v in mean],
-        "std": [float(v) for v in std],
-        "stats_note": "per-channel mean/std over the training windows plus their mirrored, "
-        "time-reversed and mirrored+reversed copies; std floored at 1e-3",
+        "version": FORMAT_VERSION, "skeleton": skel.to_dict(), "fps": cfg.fps, "units": "cm",
+        "window": cfg.window, "overlap": cfg.overlap, "stride": window_stride(cfg.window, cfg.overlap),
+        "conventions": (F.__doc__ or "").strip(), "facing_sigma_s": cfg.facing_sigma_s,
+        "mean": [float(v) for v in mean], "std": [float(v) for v in std],
+        "stats_from": stats_from, "stats_note": f"{stats_note}; std floored at {STD_FLOOR:g}", "eval_only": cfg.eval_only,
         "splits": {s: sorted({clips[i].path for i in idx}) for s, idx in assignment.items()},
-        "split_fractions": list(cfg.split),
-        "seed": cfg.seed,
-        "holdout": cfg.holdout,
-        "short_clips": {
-            "count": int(sum(len(v) for v in short.values())),
-            "policy": SHORT_CLIP_POLICY,
-            "per_split": short,
-        },
-        "counts": counts,
-        "scale_to_cm": scales,
-        "skipped": skipped,
-        "checks": {
-            "roundtrip_error_cm_max": float(max(c.roundtrip_cm for c in clips)),
-            "bone_length_cv_max": float(bone_cv.max()),
-        },
+        "split_fractions": list(cfg.split), "seed": cfg.seed, "holdout": cfg.holdout,
+        "short_clips": {"count": int(sum(len(v) for v in short.values())), "policy": SHORT_CLIP_POLICY, "per_split": short},
+        "counts": counts, "scale_to_cm": scales, "skipped": skipped,
+        "checks": {"roundtrip_error_cm_max": float(max(c.roundtrip_cm for c in clips)),
+                   "bone_length_cv_max": float(bone_cv.max())},
         "sources": [str(s) for s in cfg.sources],
     }
     with atomic_dir(cfg.out) as tmp:
@@ -389,7 +379,8 @@ def add_prepare_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fps", type=float, default=20.0, help="target frame rate (default 20)")
     p.add_argument("--window", type=int, default=80, help="frames per window, >= 11 (default 80)")
     p.add_argument("--overlap", type=float, default=0.5, help="window overlap fraction (default 0.5)")
-    p.add_argument("--split", type=_fractions, default=(0.8, 0.1, 0.1), help="train,val,test fractions of clips")
+    p.add_argument("--split", type=_fractions, default=None, help="train,val,test fractions of clips (default 0.8,0.1,0.1)")
+    p.add_argument("--eval-only", action="store_true", help="every clip to test, no training split (= --split 0,0,1)")
     p.add_argument("--holdout", default=None, metavar="PATTERN", help="file-name pattern (fnmatch) kept for test only")
     p.add_argument("--seed", type=int, default=0, help="seed of the split (default 0)")
     p.add_argument("--input-fps", type=float, default=20.0, help="frame rate of npz inputs (default 20)")
@@ -400,9 +391,12 @@ def add_prepare_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def prepare_command(args: argparse.Namespace) -> int:
+    split = args.split or ((0.0, 0.0, 1.0) if args.eval_only else (0.8, 0.1, 0.1))
+    if args.eval_only and split[0] != 0:
+        raise GraphMoGlowError(f"--eval-only means no training split; it contradicts --split {','.join(f'{v:g}' for v in split)}")
     cfg = PrepareConfig(
         sources=args.sources, out=args.out, skeleton=args.skeleton, fps=args.fps, window=args.window,
-        overlap=args.overlap, split=args.split, holdout=args.holdout, seed=args.seed, input_fps=args.input_fps,
+        overlap=args.overlap, split=split, holdout=args.holdout, seed=args.seed, input_fps=args.input_fps,
         scale=args.scale, facing_sigma_s=args.facing_sigma, skip_bad=args.skip_bad, workers=args.workers,
     )
     meta = prepare(cfg)
@@ -413,6 +407,8 @@ def prepare_command(args: argparse.Namespace) -> int:
               f"{len(meta['short_clips']['per_split'][s])} short")
     print(f"  short clips (< {meta['window']} frames, no window, kept in frames): {meta['short_clips']['count']}")
     print(f"  scale to cm: {meta['scale_to_cm']}; skipped files: {len(meta['skipped'])}")
+    if meta["eval_only"]:
+        print(f"  evaluation only (no training split): seeds generation, feeds reconstruction; stats from {meta['stats_from']}")
     print(f"  round-trip error max {meta['checks']['roundtrip_error_cm_max']:.2e} cm; "
           f"bone-length CV max {meta['checks']['bone_length_cv_max']:.2e}; {meta['timing_s']['total']:.1f} s")
     return 0
