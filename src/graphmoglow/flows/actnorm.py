@@ -1,17 +1,22 @@
 """ActNorm (Glow): per-(node, channel) affine normalisation with data-dependent initialisation.
 
-Part of `graphmoglow.flows`.  The "initialised" flag is a buffer, so it is saved with the
+Part of `graphmoglow.flows`; follows the layer contract of `flows.base` (stateless: the
+state passes through, the conditioning is ignored).  The "initialised" flag is a buffer, so it is saved with the
 model and a reloaded model never re-initialises (the public MoGlow code forgets this).
 """
 
 from __future__ import annotations
 
+from typing import Optional
+
 import torch
 from torch import nn
 
+from .base import FlowOutput, InvertibleLayer, LayerState
 
-class ActNorm(nn.Module):
-    """z = (x + bias) * exp(log_scale), per node and channel.
+
+class ActNorm(InvertibleLayer):
+    """y = (x + bias) * exp(log_scale), per node and channel.
 
     On the first forward pass in training mode (or an explicit `initialize`) bias and
     log_scale are set so that the batch's activations have zero mean and unit variance per
@@ -42,14 +47,17 @@ class ActNorm(nn.Module):
         self.initialized.fill_(True)
 
     def _logdet(self, x: torch.Tensor) -> torch.Tensor:
+        """sum(log_scale), the same for every frame: (B, T)."""
         return self.log_scale.sum().expand(x.shape[:-2])
 
-    def forward(self, x: torch.Tensor, cond: object = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, x: torch.Tensor, cond: Optional[torch.Tensor] = None,
+                state: LayerState = None) -> FlowOutput:
         if self.training and not bool(self.initialized):
             self.initialize(x)
-        z = (x + self.bias) * torch.exp(self.log_scale)
-        return z, self._logdet(x)
+        y = (x + self.bias) * torch.exp(self.log_scale)
+        return y, self._logdet(x), state
 
-    def inverse(self, z: torch.Tensor, cond: object = None) -> tuple[torch.Tensor, torch.Tensor]:
-        x = z * torch.exp(-self.log_scale) - self.bias
-        return x, -self._logdet(z)
+    def inverse(self, y: torch.Tensor, cond: Optional[torch.Tensor] = None,
+                state: LayerState = None) -> FlowOutput:
+        x = y * torch.exp(-self.log_scale) - self.bias
+        return x, -self._logdet(y), state

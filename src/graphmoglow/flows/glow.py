@@ -1,19 +1,21 @@
 """A chain of Glow steps (ActNorm -> invertible 1x1 conv -> affine coupling) and the prior.
 
 Part of `graphmoglow.flows`; `graphmoglow.models` wraps it with the conditioning networks
-and the data standardisation.  The recurrent state of a chain is a tuple with one entry
-per coupling (that coupling's LSTM (h, c)), passed in and returned explicitly.
+and the data standardisation.  Steps and chain follow the layer contract of `flows.base`
+and run through its one `cascade` in both directions.  The recurrent state of a chain is a
+tuple with one entry per step (that step's coupling's LSTM (h, c)), passed in and returned.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any, Sequence
+from typing import Optional, Sequence
 
 import torch
 from torch import nn
 
 from .actnorm import ActNorm
+from .base import FlowOutput, InvertibleLayer, LayerState, cascade
 from .coupling import AffineCoupling
 from .invconv import InvConv1x1
 
@@ -26,8 +28,8 @@ def gaussian_log_prob(z: torch.Tensor) -> torch.Tensor:
     return -0.5 * (z * z + LOG_2PI).sum(dim=(-2, -1))
 
 
-class FlowStep(nn.Module):
-    """One step of flow: ActNorm, 1x1 conv, affine coupling.
+class FlowStep(InvertibleLayer):
+    """One step of flow: ActNorm, 1x1 conv, affine coupling; its state is the coupling's.
 
     Arguments:
         nodes: V.
@@ -41,21 +43,25 @@ class FlowStep(nn.Module):
         self.invconv = InvConv1x1(nodes, channels)
         self.coupling = coupling
 
-    def forward(self, x: torch.Tensor, cond: torch.Tensor, state: Any = None):
-        x, ld1 = self.actnorm(x)
-        x, ld2 = self.invconv(x)
-        x, ld3, state = self.coupling(x, cond, state)
-        return x, ld1 + ld2 + ld3, state
+    def _run(self, x: torch.Tensor, cond: Optional[torch.Tensor], state: LayerState,
+             inverse: bool) -> FlowOutput:
+        layers = (self.actnorm, self.invconv, self.coupling)
+        x, logdet, states = cascade(layers, x, cond, (None, None, state), inverse)
+        return x, logdet, states[2]
 
-    def inverse(self, z: torch.Tensor, cond: torch.Tensor, state: Any = None):
-        z, ld3, state = self.coupling.inverse(z, cond, state)
-        z, ld2 = self.invconv.inverse(z)
-        z, ld1 = self.actnorm.inverse(z)
-        return z, ld1 + ld2 + ld3, state
+    def forward(self, x: torch.Tensor, cond: Optional[torch.Tensor] = None,
+                state: LayerState = None) -> FlowOutput:
+        return self._run(x, cond, state, inverse=False)
+
+    def inverse(self, y: torch.Tensor, cond: Optional[torch.Tensor] = None,
+                state: LayerState = None) -> FlowOutput:
+        return self._run(y, cond, state, inverse=True)
 
 
-class Glow(nn.Module):
+class Glow(InvertibleLayer):
     """K flow steps; forward = data -> latent, log-dets summed per frame.
+
+    The state is a tuple with one entry per step (None = every step starts from zero).
 
     Arguments:
         steps: the `FlowStep`s, applied in order in the forward direction.
@@ -65,23 +71,18 @@ class Glow(nn.Module):
         super().__init__()
         self.steps = nn.ModuleList(steps)
 
-    def forward(self, x: torch.Tensor, cond: Any, state: Sequence[Any] | None = None):
-        """cond: one tensor for all steps, or a sequence with one per step."""
-        state = state if state is not None else (None,) * len(self.steps)
-        logdet = x.new_zeros(x.shape[:-2])
-        new_state = []
-        for k, step in enumerate(self.steps):
-            x, ld, s = step(x, cond[k] if isinstance(cond, (list, tuple)) else cond, state[k])
-            logdet = logdet + ld
-            new_state.append(s)
-        return x, logdet, tuple(new_state)
+    def _run(self, x: torch.Tensor, cond: Optional[torch.Tensor], state: LayerState,
+             inverse: bool) -> FlowOutput:
+        if state is None:
+            state = (None,) * len(self.steps)
+        if not isinstance(state, (tuple, list)) or len(state) != len(self.steps):
+            raise ValueError(f"a Glow of {len(self.steps)} steps needs one state per step")
+        return cascade(list(self.steps), x, cond, tuple(state), inverse)
 
-    def inverse(self, z: torch.Tensor, cond: Any, state: Sequence[Any] | None = None):
-        state = state if state is not None else (None,) * len(self.steps)
-        logdet = z.new_zeros(z.shape[:-2])
-        new_state: list[Any] = [None] * len(self.steps)
-        for k in reversed(range(len(self.steps))):
-            c = cond[k] if isinstance(cond, (list, tuple)) else cond
-            z, ld, new_state[k] = self.steps[k].inverse(z, c, state[k])
-            logdet = logdet + ld
-        return z, logdet, tuple(new_state)
+    def forward(self, x: torch.Tensor, cond: Optional[torch.Tensor] = None,
+                state: LayerState = None) -> FlowOutput:
+        return self._run(x, cond, state, inverse=False)
+
+    def inverse(self, y: torch.Tensor, cond: Optional[torch.Tensor] = None,
+                state: LayerState = None) -> FlowOutput:
+        return self._run(y, cond, state, inverse=True)

@@ -1,6 +1,7 @@
 """Invertible 1x1 convolution (Glow) with an LU parametrisation, shared by all nodes.
 
-Part of `graphmoglow.flows`.  W = P L (U + diag(sign * exp(log_s))) with P a fixed
+Part of `graphmoglow.flows`; follows the layer contract of `flows.base` (stateless, the
+conditioning ignored).  W = P L (U + diag(sign * exp(log_s))) with P a fixed
 permutation, L unit lower-triangular, U strictly upper-triangular; log|det W| = sum(log_s),
 so the log-det costs nothing and W stays invertible.  In the flat layout W is 3M x 3M; in
 the graph layout it is C x C (3 x 3) and acts on every node alike, exactly Glow's 1x1 conv
@@ -13,12 +14,16 @@ device and dtype, so it refreshes whenever the weights change.
 
 from __future__ import annotations
 
+from typing import Optional
+
 import torch
 from torch import nn
 
+from .base import FlowOutput, InvertibleLayer, LayerState
 
-class InvConv1x1(nn.Module):
-    """z = x W^T over the channel axis of (B, T, V, C) tensors.
+
+class InvConv1x1(InvertibleLayer):
+    """y = x W^T over the channel axis of (B, T, V, C) tensors.
 
     Arguments:
         nodes: V, nodes sharing the matrix (the log-det counts each node).
@@ -56,17 +61,20 @@ class InvConv1x1(nn.Module):
                 self._cache = (key, w, torch.linalg.inv(w))
         return self._cache[1], self._cache[2]
 
-    def logdet(self, x: torch.Tensor) -> torch.Tensor:
+    def _logdet(self, x: torch.Tensor) -> torch.Tensor:
+        """V * log|det W|, the same for every frame: (B, T)."""
         return (self.nodes * self.log_s.sum()).expand(x.shape[:-2])
 
-    def forward(self, x: torch.Tensor, cond: object = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, x: torch.Tensor, cond: Optional[torch.Tensor] = None,
+                state: LayerState = None) -> FlowOutput:
         # Training needs gradients through W; evaluation without grad can use the cache.
         w = self.weight() if torch.is_grad_enabled() else self._cached()[0]
-        return x @ w.T, self.logdet(x)
+        return x @ w.T, self._logdet(x), state
 
-    def inverse(self, z: torch.Tensor, cond: object = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def inverse(self, y: torch.Tensor, cond: Optional[torch.Tensor] = None,
+                state: LayerState = None) -> FlowOutput:
         if torch.is_grad_enabled():
             w_inv = torch.linalg.inv(self.weight())
         else:
             w_inv = self._cached()[1]
-        return z @ w_inv.T, -self.logdet(z)
+        return y @ w_inv.T, -self._logdet(y), state
