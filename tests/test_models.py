@@ -1,9 +1,10 @@
 """Whole models (MG, SMG, STMG at tiny sizes): invertibility, per-frame log-det against the
-autograd Jacobian, gradients, save/load, step-by-step == whole window, masks."""
+autograd Jacobian, gradients, save/load, step-by-step == whole window, masks, bf16."""
 
 from __future__ import annotations
 
 import io
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -11,13 +12,14 @@ import torch
 
 from graphmoglow import skeleton as sk
 from graphmoglow.errors import GraphMoGlowError
-from graphmoglow.models import ModelConfig, build_model, nll_stats
+from graphmoglow.features import split
+from graphmoglow.flows import ActNorm, AffineCoupling, InvConv1x1
+from graphmoglow.models import ModelConfig, build_model
 
 SKEL = sk.get("bandai21")
 D = SKEL.pose_dim + 3
 H = 4
 VARIANTS = [("mg", None), ("mg", "graph"), ("smg", None), ("stmg", None)]
-
 
 
 def _model(name, layout=None, dtype=torch.float64, **kw):
@@ -46,7 +48,7 @@ def test_invert_whole_model(name, layout, dtype, tol):
     model, x = _model(name, layout, dtype)
     xs = model._standardise(x)
     cond = model._conditioning(xs, None)
-    target = model._to_nodes(xs[:, H:, : model.pose_dim])
+    target = model._to_nodes(split(xs[:, H:])[0])
     z, ld, _ = model.flow(target, cond)
     back, ld_inv, _ = model.flow.inverse(z, cond)
     assert (back - target).norm() / target.norm() < tol
@@ -67,7 +69,7 @@ def test_logdet_equals_jacobian_whole_model(name, layout):
 
 
 @pytest.mark.parametrize("name,layout", VARIANTS)
-def test_logdet_gradients_reach_every_parameter_whole_model(name, layout):
+def test_gradients_reach_every_parameter_whole_model(name, layout):
     model, x = _model(name, layout, torch.float32, history_dropout=0.0)
     model.train()
     (-model.log_prob(x).mean()).backward()
@@ -76,12 +78,12 @@ def test_logdet_gradients_reach_every_parameter_whole_model(name, layout):
 
 
 @pytest.mark.parametrize("name,layout", VARIANTS)
-def test_invert_step_chain_equals_window_and_sample_step(name, layout):
+def test_step_chain_equals_window_and_sample_step_inverts_encode(name, layout):
     model, x = _model(name, layout, mask_channel=(name == "stmg"))
     mask = torch.rand(x.shape[0], x.shape[1], SKEL.n_joints) > 0.3
     full = model.log_prob(x, history_mask=mask)
     state = model.initial_state(x.shape[0])
-    steps, sampled_state = [], state
+    steps = []
     for t in range(H, x.shape[1]):
         hist, ctrl, pose = x[:, t - H : t], x[:, t, -3:], x[:, t, :-3]
         lp, new_state = model.log_prob_step(hist, ctrl, pose, state, history_mask=mask[:, t - H : t])
@@ -95,7 +97,7 @@ def test_invert_step_chain_equals_window_and_sample_step(name, layout):
     assert (torch.stack(steps, 1) - full).abs().max() < 1e-5
 
 
-def test_invert_sample_step_then_density_of_z():
+def test_log_prob_step_of_a_sample_is_the_density_of_its_z():
     model, x = _model("stmg")
     state = model.initial_state(2)
     z = torch.randn(2, model.pose_dim, dtype=torch.float64)
@@ -119,20 +121,19 @@ def test_float32_step_chain_close():
 
 
 @pytest.mark.parametrize("name", ["mg", "stmg"])
-def test_invert_save_load_identical_nll(name):
+def test_save_load_identical_log_prob_and_no_reinit(name):
     model, x = _model(name, dtype=torch.float32)
     before = model.log_prob(x)
     buf = io.BytesIO()
     torch.save(model.state_dict(), buf)
     buf.seek(0)
     torch.manual_seed(99)  # a different init: everything must come from the file
-    fresh, _ = _model(name, dtype=torch.float32)
-    fresh2 = build_model(model.config, SKEL, np.zeros(D), np.ones(D))
-    fresh2.load_state_dict(torch.load(buf))
-    fresh2.train()
-    fresh2.data_init(x * 3)  # initialised flag loaded: must be a no-op
-    fresh2.eval()
-    assert torch.equal(fresh2.log_prob(x), before)
+    fresh = build_model(model.config, SKEL, np.zeros(D), np.ones(D))
+    fresh.load_state_dict(torch.load(buf))
+    fresh.train()
+    fresh.data_init(x * 3)  # initialised flag loaded: must be a no-op
+    fresh.eval()
+    assert torch.equal(fresh.log_prob(x), before)
 
 
 def test_masked_markers_are_filled_before_conditioning():
@@ -151,12 +152,14 @@ def test_masked_markers_are_filled_before_conditioning():
     assert torch.allclose(model.log_prob(x, mask), model.log_prob(z))
 
 
-def test_nll_units_and_bad_input():
+def test_bad_input():
     model, x = _model("mg")
-    s = nll_stats(model.log_prob(x), model.pose_dim)
-    assert np.isclose(s["nll_bits_per_frame"], s["nll_nats_per_dim"] * model.pose_dim / np.log(2))
     with pytest.raises(GraphMoGlowError, match="channels"):
         model.log_prob(x[..., :-1])
+    with pytest.raises(GraphMoGlowError, match="more than history"):
+        model.log_prob(x[:, :H])
+    with pytest.raises(GraphMoGlowError, match="history has"):
+        model.log_prob_step(x[:, : H - 1], x[:, H, -3:], x[:, H, :-3], model.initial_state(x.shape[0]))
     with pytest.raises(GraphMoGlowError, match="graph"):
         ModelConfig(model="smg", layout="flat").validate()
 
@@ -166,7 +169,7 @@ def test_smg_is_stmg_with_the_temporal_convolution_off():
     # the same history block and feature sizes, temporal kernel 1.
     smg, _ = _model("smg")
     stmg, _ = _model("stmg")
-    assert smg.encoder is not None and stmg.encoder is not None
+    assert smg.encoder.blocks is not None and stmg.encoder.blocks is not None
     assert [b.tcn.kernel_size for b in smg.encoder.blocks] == [(1, 1)]
     assert [b.tcn.kernel_size for b in stmg.encoder.blocks] == [(3, 1)]
     assert smg.encoder.out_dim == stmg.encoder.out_dim
@@ -177,6 +180,62 @@ def test_smg_is_stmg_with_the_temporal_convolution_off():
     assert torch.equal(smg.encoder.blocks[0](x)[:, 1:], smg.encoder.blocks[0](y)[:, 1:])
     assert not torch.allclose(stmg.encoder.blocks[0](x)[:, 1:], stmg.encoder.blocks[0](y)[:, 1:])
     raw, _ = _model("smg", history_net="flat")  # the raw-history variant, under its own name
-    assert raw.encoder is None
+    assert raw.encoder.blocks is None
     with pytest.raises(GraphMoGlowError, match="stgcn"):
         ModelConfig(model="stmg", history_net="flat").validate()
+
+
+def test_mean_fill_puts_hidden_markers_at_the_training_mean():
+    model, x = _model("stmg", mask_fill="mean")
+    arm = list(SKEL.groups["right_arm"])
+    mask = torch.ones(x.shape[0], x.shape[1], SKEL.n_joints, dtype=torch.bool)
+    mask[:, :H, arm] = False
+    by_hand = x.clone()
+    zeroed = x.clone()
+    for j in arm:
+        by_hand[:, :H, 3 * j : 3 * j + 3] = model.mean[3 * j : 3 * j + 3]
+        zeroed[:, :H, 3 * j : 3 * j + 3] = 0.0
+    masked = model.log_prob(x, mask)
+    assert torch.allclose(masked, model.log_prob(by_hand), atol=1e-12)
+    assert not torch.allclose(masked, model.log_prob(zeroed))  # not the "zero" fill
+
+
+@pytest.mark.parametrize("name", ["mg", "stmg"])
+def test_bf16_keeps_logdets_in_float32(name):
+    model, x = _model(name, dtype=torch.float32)
+    fast = build_model(model.config, SKEL, np.zeros(D), np.ones(D), bf16=True)
+    fast.load_state_dict(model.state_dict())
+    fast.eval()
+    assert fast.bf16 and not model.bf16
+    parts: dict[str, list[torch.Tensor]] = {"fp32": [], "bf16": []}
+    for key, m in (("fp32", model), ("bf16", fast)):
+        for mod in m.modules():
+            if isinstance(mod, (ActNorm, InvConv1x1, AffineCoupling)):
+                mod.register_forward_hook(lambda _m, _i, out, key=key: parts[key].append(out[1]))
+    lp32, lp16 = model.log_prob(x), fast.log_prob(x)
+    assert len(parts["bf16"]) == 3 * model.config.flow_steps
+    for a, b in zip(parts["fp32"], parts["bf16"], strict=True):
+        assert b.dtype == torch.float32 and b.shape == (x.shape[0], x.shape[1] - H)
+        assert torch.allclose(a, b, rtol=0, atol=0.05)
+    # ActNorm's and the 1x1 conv's log-dets do not depend on the autocast nets at all.
+    assert all(torch.equal(a, b) for a, b in zip(parts["fp32"][0::3], parts["bf16"][0::3]))
+    assert all(torch.equal(a, b) for a, b in zip(parts["fp32"][1::3], parts["bf16"][1::3]))
+    assert lp16.dtype == torch.float32
+    assert not torch.equal(lp16, lp32)  # the nets did run in bfloat16 ...
+    assert ((lp16 - lp32).abs() / lp32.abs()).max() < 1e-2  # ... and the likelihood barely moved
+    fast.set_bf16(False)
+    assert torch.equal(fast.log_prob(x), lp32)
+
+
+@pytest.mark.parametrize("dropout", ["history_dropout", "marker_dropout"])
+def test_dropout_changes_the_likelihood_in_training_only(dropout):
+    other = "marker_dropout" if dropout == "history_dropout" else "history_dropout"
+    model, x = _model("smg", **{dropout: 0.5, other: 0.0})
+    assert getattr(model.encoder, dropout) == 0.5 and getattr(model.encoder, other) == 0.0
+    plain = build_model(replace(model.config, **{dropout: 0.0}), SKEL, np.zeros(D), np.ones(D)).double()
+    plain.load_state_dict(model.state_dict())  # same weights, no dropout
+    plain.eval()
+    assert torch.equal(model.log_prob(x), plain.log_prob(x))  # eval: dropout off
+    model.train()
+    torch.manual_seed(0)
+    assert not torch.allclose(model.log_prob(x), plain.log_prob(x))

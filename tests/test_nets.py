@@ -1,14 +1,17 @@
-"""Skeleton partition (spatial configuration, whole-graph distances), S-GCN, ST-GCN."""
+"""Skeleton partition (spatial configuration, whole-graph distances), S-GCN, ST-GCN, the LSTM
+step, and the history conditioning (mask fill, marker and history dropout)."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from graphmoglow import skeleton as sk
+from graphmoglow.nets.conditioning import HistoryEncoder
 from graphmoglow.nets.graph import hop_distances, kernel_scales, partition_adjacency, partition_subsets
 from graphmoglow.nets.sgcn import SpatialGraphConv
-from graphmoglow.nets.stgcn import HistoryEncoder
+from graphmoglow.nets.stgcn import STGCN
 
 
 def _subset(member, k, i):
@@ -79,9 +82,9 @@ def test_sgcn_equals_explicit_sum():
     assert torch.allclose(conv(x), expect, atol=1e-5)
 
 
-def test_stgcn_history_encoder_shape_and_temporal_reach():
+def test_stgcn_shape_and_temporal_reach():
     s = sk.get("bandai21")
-    enc = HistoryEncoder(partition_adjacency(s, 1), 3, 4, layers=2, kernel=9)
+    enc = STGCN(partition_adjacency(s, 1), 3, 4, layers=2, kernel=9)
     x = torch.randn(3, 10, 21, 3, requires_grad=True)
     y = enc(x)
     assert y.shape == (3, enc.out_dim) == (3, 2 * 21 * 4)
@@ -121,3 +124,99 @@ def test_single_step_cell_matches_lstm_and_follows_weight_changes():
     other = CouplingNet(nodes=5, in_channels=1, out_channels=2, cond_dim=7, hidden=6, lstm_layers=2).double()
     net.load_state_dict(other.state_dict())
     both()
+
+
+# -- history conditioning ------------------------------------------------------------------
+M, H, T, B = 5, 3, 7, 4
+
+
+def _window(seed=0):
+    g = torch.Generator().manual_seed(seed)
+    pose = torch.randn(B, T, M, 3, generator=g, dtype=torch.float64) + 3.0  # no exact zeros
+    control = torch.randn(B, T, 3, generator=g, dtype=torch.float64)
+    return pose, control, torch.full((M, 3), -7.0, dtype=torch.float64)
+
+
+def _history_part(enc, cond):
+    """The flattened history (B, T-H, H, M, c) of a flat encoder's output."""
+    return cond[..., : enc.history_dim].reshape(B, T - H, H, M, -1)
+
+
+def _unfolded(per_node):
+    """(B, T, M, c) -> the history of each target frame (B, T-H, H, M, c)."""
+    return per_node[:, :-1].unfold(1, H, 1).movedim(-1, 2)
+
+
+def test_conditioning_layout_and_zero_fill():
+    enc = HistoryEncoder(M, H)
+    pose, control, zero_cm = _window()
+    mask = torch.rand(B, T, M) > 0.4
+    cond = enc(pose, control, mask, zero_cm)
+    assert cond.shape == (B, T - H, enc.out_dim) == (B, T - H, H * M * 3 + 3 * (H + 1))
+    hist = _history_part(enc, cond)
+    hidden = ~_unfolded(mask[..., None].expand(-1, -1, -1, 3))
+    assert hidden.any() and (hist[hidden] == -7.0).all()  # zero_cm: where 0 cm lies
+    assert torch.equal(hist[~hidden], _unfolded(pose)[~hidden])
+    # The controls of frames t-H..t follow, frame-major.
+    assert torch.equal(cond[:, 0, enc.history_dim :], control[:, : H + 1].reshape(B, -1))
+
+
+def test_conditioning_mean_fill_and_mask_channel():
+    enc = HistoryEncoder(M, H, mask_fill="mean", mask_channel=True)
+    pose, control, zero_cm = _window()
+    mask = torch.rand(B, T, M) > 0.4
+    hist = _history_part(enc, enc(pose, control, mask, zero_cm))
+    hidden = ~_unfolded(mask[..., None].expand(-1, -1, -1, 3))
+    assert hidden.any() and (hist[..., :3][hidden] == 0).all()  # the training mean, standardised
+    assert torch.equal(hist[..., :3][~hidden], _unfolded(pose)[~hidden])
+    assert torch.equal(hist[..., 3], _unfolded(mask[..., None].double())[..., 0])  # the indicator
+    with pytest.raises(ValueError, match="mask_fill"):
+        HistoryEncoder(M, H, mask_fill="nearest")
+
+
+def test_marker_dropout_hides_markers_in_training_only():
+    enc = HistoryEncoder(M, H, marker_dropout=0.5)
+    pose, control, zero_cm = _window()
+    plain = HistoryEncoder(M, H)(pose, control, None, zero_cm)
+    enc.eval()
+    assert torch.equal(enc(pose, control, None, zero_cm), plain)
+    enc.train()
+    torch.manual_seed(0)
+    cond = enc(pose, control, None, zero_cm)
+    assert not torch.equal(cond, plain)
+    # Each history marker is either kept or filled whole (x, y, z at 0 cm), never anything else.
+    hist, orig = _history_part(enc, cond), _unfolded(pose)
+    kept = (hist == orig).all(-1)
+    filled = (hist == zero_cm).all(-1)
+    assert (kept ^ filled).all() and 0.2 < filled.double().mean() < 0.8
+    assert torch.equal(cond[..., enc.history_dim :], plain[..., enc.history_dim :])  # controls untouched
+
+
+def test_history_dropout_drops_whole_frames_in_training_only():
+    enc = HistoryEncoder(M, H, history_dropout=0.5)
+    pose, control, zero_cm = _window()
+    plain = HistoryEncoder(M, H)(pose, control, None, zero_cm)
+    enc.eval()
+    assert torch.equal(enc(pose, control, None, zero_cm), plain)
+    enc.train()
+    torch.manual_seed(0)
+    cond = enc(pose, control, None, zero_cm)
+    assert not torch.equal(cond, plain)
+    # Per target frame and history slot the whole pose is kept or set to the mean (0).
+    hist, orig = _history_part(enc, cond), _unfolded(pose)
+    kept = (hist == orig).flatten(-2).all(-1)
+    dropped = (hist == 0).flatten(-2).all(-1)
+    assert (kept ^ dropped).all() and 0.2 < dropped.double().mean() < 0.8
+    assert torch.equal(cond[..., enc.history_dim :], plain[..., enc.history_dim :])
+
+
+def test_stgcn_conditioning_under_bf16_returns_the_input_dtype():
+    s = sk.get("bandai21")
+    torch.manual_seed(0)
+    blocks = STGCN(partition_adjacency(s, 1), 3, 4, layers=1, kernel=3)
+    fp32, fast = HistoryEncoder(21, H, blocks), HistoryEncoder(21, H, blocks, bf16=True)
+    g = torch.Generator().manual_seed(0)
+    pose, control = torch.randn(2, T, 21, 3, generator=g), torch.randn(2, T, 3, generator=g)
+    a, b = fp32(pose, control, None, torch.zeros(21, 3)), fast(pose, control, None, torch.zeros(21, 3))
+    assert a.shape == b.shape == (2, T - H, blocks.out_dim + 3 * (H + 1)) and b.dtype == torch.float32
+    assert torch.allclose(a, b, atol=0.05) and not torch.equal(a, b)

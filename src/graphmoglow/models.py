@@ -10,7 +10,7 @@ Data and likelihood.  Inputs and outputs are raw features in cm, MoGlow's layout
 (from the prepared meta.json), because the flow trains best on unit-scale inputs while
 every caller should see cm.  Log-likelihoods are in the data (cm) space: the
 standardisation x -> (x - mean) / std adds -sum(log std) over the 3M pose channels per frame.
-`nll_stats` turns per-frame log p into NLL in nats per dimension and bits per frame.
+The std is floored at `ModelConfig.min_std` (see there) when the model is built.
 
 Layouts.  ``flat`` (MoGlow, default for MG): one node with the 3M pose values as channels;
 the coupling splits channels [0, 3M//2) / [3M//2, 3M).  ``graph`` (SMG, STMG; optional for
@@ -20,18 +20,20 @@ every node is X_b1, channels 1-2 are transformed).  This is the only reading in 
 Eq. 11's S-GCN on X_b1 convolves a signal that lives on the skeleton graph.
 
 Conditioning of target frame t: the H previous poses (frames t-H..t-1) and the controls of
-frames t-H..t.  MG feeds the flattened standardised history to each coupling's LSTM; STMG
-replaces it with the features of one ST-GCN history encoder shared by all steps (Eq. 12),
-and SMG uses the same encoder with its temporal convolution off (kernel 1, Sec. IV-B).  The history is unfolded inside `log_prob` from the (B, T, D) window, per batch,
-never for the whole data set.
+frames t-H..t, computed by the model's `nets.conditioning.HistoryEncoder` (``model.encoder``:
+mask fill, history and marker dropout, precision; read its docstring).  MG feeds the
+flattened standardised history to each coupling's LSTM; STMG replaces it with the features
+of one ST-GCN shared by all steps (Eq. 12), and SMG uses the same ST-GCN with its temporal
+convolution off (kernel 1, Sec. IV-B).  The history is unfolded per batch from the
+(B, T, D) window, never for the whole data set.
 
-Missing markers.  `history_mask` (B, T, M), True = observed.  Hidden markers are filled
-before they condition anything: ``mask_fill="zero"`` puts them at 0 cm in the root frame
-(the paper's M_b (.) X protocol), ``"mean"`` at the training mean (0 after
-standardisation).  ``mask_channel`` appends the observed/hidden indicator per node.
-Training-only regularisers: MoGlow's history dropout (a whole past frame set to the mean,
-i.e. standardised 0, with probability `history_dropout`, drawn per target frame and history
-slot) and an optional per-marker dropout (`marker_dropout`, a missing-marker augmentation).
+Missing markers.  `history_mask` (B, T, M), True = observed; hidden history markers are
+filled as `ModelConfig.mask_fill` says before they condition anything.  Frames being
+scored are never masked.
+
+Precision.  ``bf16`` (`build_model(..., bf16=True)`, or `MotionFlow.set_bf16` on a built or
+loaded model) runs the graph convolutions and LSTMs under bfloat16 autocast; standardisation,
+ActNorm, the 1x1 convs, the coupling's affine maps and every log-det stay in float32.
 
 Recurrent state.  ``State`` is a tuple with one (h, c) pair per coupling; `log_prob` starts
 every window from the zero state at frame H, exactly what `initial_state` returns, so
@@ -40,22 +42,25 @@ chaining `log_prob_step` reproduces `log_prob`.
 
 from __future__ import annotations
 
-import math
-from dataclasses import asdict, dataclass, field, fields
-from typing import Any, Optional
+from dataclasses import asdict, dataclass, fields
+from typing import Optional, cast
 
 import numpy as np
 import torch
+from numpy.typing import ArrayLike
 from torch import nn
 
 from .errors import GraphMoGlowError
+from .features import split
 from .flows import AffineCoupling, FlowStep, Glow, gaussian_log_prob
+from .nets.conditioning import MASK_FILLS, HistoryEncoder
 from .nets.graph import kernel_scales, partition_adjacency
-from .nets.recurrent import CouplingNet
-from .nets.stgcn import HistoryEncoder
+from .nets.recurrent import CouplingNet, LSTMState
+from .nets.stgcn import STGCN
 from .skeleton import Skeleton
 
-State = tuple[tuple[torch.Tensor, torch.Tensor], ...]
+#: The model's recurrent state: one LSTM (h, c) per coupling, each (lstm_layers, B, hidden).
+State = tuple[LSTMState, ...]
 
 MODELS = ("mg", "smg", "stmg")
 
@@ -89,8 +94,12 @@ class ModelConfig:
         mask_fill: "zero" (0 cm, root frame) or "mean" (training mean) for hidden markers.
         mask_channel: append the observed indicator per node to the history input.
         scale_eps: floor of the coupling's sigmoid scale.
-        min_std: floor (cm) on the standardisation's std, so a constant channel (e.g. the
-            hips' horizontal position in the root frame) cannot divide by zero.
+        min_std: the floor (cm; rad/frame for the rotational control) the model applies to
+            the std it standardises with, so a constant channel (e.g. the hips' horizontal
+            position in the root frame) cannot divide by zero.  This is the floor that acts:
+            meta.json's std is already floored at `data.STD_FLOOR` (1e-3, the statistics'
+            own floor, applied when the data is prepared), and the default 1e-2 lies above
+            it; `MotionFlow.std` = max(meta std, min_std).
     """
 
     model: str = "mg"
@@ -135,7 +144,7 @@ class ModelConfig:
             raise GraphMoGlowError(f"history_net must be 'flat' or 'stgcn', got {self.history_net!r}")
         if self.model == "stmg" and self.resolved_history_net() != "stgcn":
             raise GraphMoGlowError("stmg's history block is the ST-GCN (history_net='stgcn')")
-        if self.mask_fill not in ("zero", "mean"):
+        if self.mask_fill not in MASK_FILLS:
             raise GraphMoGlowError(f"mask_fill must be 'zero' or 'mean', got {self.mask_fill!r}")
         if self.flow_steps < 1 or self.history < 1 or self.hidden < 1:
             raise GraphMoGlowError("flow_steps, history and hidden must be >= 1")
@@ -159,24 +168,23 @@ class ModelConfig:
         return cls(**d)
 
 
-def nll_stats(logp: torch.Tensor, pose_dim: int) -> dict[str, float]:
-    """Per-frame log p (nats, cm space) -> NLL in nats/dim, nats/frame and bits/frame."""
-    per_frame = -float(logp.detach().double().mean())
-    return {"nll_nats_per_dim": per_frame / pose_dim, "nll_nats_per_frame": per_frame,
-            "nll_bits_per_frame": per_frame / math.log(2)}
-
-
 class MotionFlow(nn.Module):
     """Conditional flow p(pose_t | poses t-H..t-1, controls t-H..t) over raw cm features.
+
+    Holds the standardisation (buffers `mean`, `std`), the layout (flat or graph nodes),
+    the history conditioning (`encoder`, a `nets.conditioning.HistoryEncoder`) and the flow
+    (`flow`, a `flows.Glow`), and is the API the rest of the package uses.
 
     Arguments:
         config: the `ModelConfig`.
         skeleton: the skeleton (graph, joint count).
         mean: per-channel mean (D,) of the training features, cm.
-        std: per-channel std (D,), cm.
+        std: per-channel std (D,), cm; floored at `config.min_std`.
+        bf16: run the graph convolutions and LSTMs under bfloat16 autocast.
     """
 
-    def __init__(self, config: ModelConfig, skeleton: Skeleton, mean: np.ndarray, std: np.ndarray):
+    def __init__(self, config: ModelConfig, skeleton: Skeleton, mean: np.ndarray, std: np.ndarray,
+                 bf16: bool = False):
         super().__init__()
         config.validate()
         self.config = config
@@ -192,40 +200,44 @@ class MotionFlow(nn.Module):
         self.register_buffer("mean", torch.tensor(mean, dtype=torch.float32))
         self.register_buffer("std", torch.tensor(np.maximum(std, config.min_std), dtype=torch.float32))
         self.layout = config.resolved_layout()
-        h = config.history
         nodes, channels = (1, self.pose_dim) if self.layout == "flat" else (m, 3)
-        split = channels // 2 if self.layout == "flat" else 1
+        split_channels = channels // 2 if self.layout == "flat" else 1
         self.nodes, self.channels = nodes, channels
-        hist_in = 3 + int(config.mask_channel)
+        blocks = None
         if config.resolved_history_net() == "stgcn":
-            self.encoder: Optional[HistoryEncoder] = HistoryEncoder(
-                partition_adjacency(skeleton, config.stgcn_scale), hist_in,
-                config.stgcn_features, config.stgcn_layers, config.resolved_temporal_kernel())
-            hist_dim = self.encoder.out_dim
-        else:
-            self.encoder = None
-            hist_dim = h * m * hist_in
-        cond_dim = hist_dim + 3 * (h + 1)
+            blocks = STGCN(partition_adjacency(skeleton, config.stgcn_scale), 3 + int(config.mask_channel),
+                           config.stgcn_features, config.stgcn_layers, config.resolved_temporal_kernel())
+        self.encoder = HistoryEncoder(m, config.history, blocks, config.mask_fill, config.mask_channel,
+                                      config.history_dropout, config.marker_dropout, bf16)
         scales = config.kernel_scales or kernel_scales(config.flow_steps)
         steps = []
         for k in range(config.flow_steps):
             adj = None if config.model == "mg" else partition_adjacency(skeleton, scales[k])
-            net = CouplingNet(nodes, split, channels - split, cond_dim, config.hidden,
-                              config.lstm_layers, adj, config.gcn_features, config.gcn_layers)
-            steps.append(FlowStep(nodes, channels, AffineCoupling(split, net, config.scale_eps)))
+            net = CouplingNet(nodes, split_channels, channels - split_channels, self.encoder.out_dim,
+                              config.hidden, config.lstm_layers, adj, config.gcn_features, config.gcn_layers, bf16)
+            steps.append(FlowStep(nodes, channels, AffineCoupling(split_channels, net, config.scale_eps)))
         self.flow = Glow(steps)
 
     # -- configuration -------------------------------------------------------------------
     @property
     def history(self) -> int:
+        """H, past frames conditioning each frame."""
         return self.config.history
 
+    @property
+    def bf16(self) -> bool:
+        """Whether the graph convolutions and LSTMs run under bfloat16 autocast."""
+        return self.encoder.bf16
+
     def set_bf16(self, enabled: bool) -> None:
-        """Run the LSTMs and graph convolutions under bfloat16 autocast (log-dets stay fp32)."""
+        """Switch bfloat16 autocast of the ST-GCN, S-GCNs and LSTMs (log-dets stay float32).
+
+        The one way to change the precision chosen at construction, e.g. for a model
+        loaded from a checkpoint (which is built in float32)."""
+        self.encoder.bf16 = enabled
         for mod in self.modules():
             if isinstance(mod, CouplingNet):
                 mod.bf16 = enabled
-        self._bf16 = enabled
 
     def initial_state(self, batch_size: int) -> State:
         """Zero (h, c) per coupling, each (lstm_layers, B, hidden)."""
@@ -233,81 +245,59 @@ class MotionFlow(nn.Module):
         shape = (self.config.lstm_layers, batch_size, self.config.hidden)
         return tuple((ref.new_zeros(shape), ref.new_zeros(shape)) for _ in self.flow.steps)
 
-    # -- helpers --------------------------------------------------------------------------
+    # -- standardisation and layout -------------------------------------------------------
     def _standardise(self, x: torch.Tensor) -> torch.Tensor:
+        """Raw features (..., D) in cm -> standardised."""
         return (x - self.mean) / self.std
 
     def _to_nodes(self, pose: torch.Tensor) -> torch.Tensor:
-        return pose.reshape(*pose.shape[:-1], self.nodes, self.channels)
+        """Poses (..., M, 3) -> (..., V, C) in the flow's layout (flat: V = 1, C = 3M)."""
+        return pose.reshape(*pose.shape[:-2], self.nodes, self.channels)
+
+    def _log_jacobian_std(self) -> torch.Tensor:
+        """log |det| of the standardisation of one pose: -sum log std over the 3M channels."""
+        return -torch.log(self.std[: self.pose_dim].double()).sum().to(self.std.dtype)
 
     def _check(self, clips: torch.Tensor, name: str) -> None:
         if clips.shape[-1] != self.dim:
             raise GraphMoGlowError(f"{name} has {clips.shape[-1]} channels; this model expects {self.dim}")
 
-    def _conditioning(self, xs: torch.Tensor, mask: Optional[torch.Tensor]) -> torch.Tensor:
+    def _conditioning(self, xs: torch.Tensor, history_mask: Optional[torch.Tensor]) -> torch.Tensor:
         """Standardised window xs (B, T, D) -> conditioning (B, T-H, P) of frames H..T-1."""
-        b, t, _ = xs.shape
-        h, m = self.history, self.n_joints
-        pose = xs[..., : self.pose_dim].reshape(b, t, m, 3)
-        control = xs[..., self.pose_dim :]
-        if self.training and self.config.marker_dropout > 0:
-            drop = torch.rand(b, t, m, device=xs.device) < self.config.marker_dropout
-            mask = ~drop if mask is None else mask & ~drop
-        if mask is not None:
-            mask = mask.to(torch.bool)
-            if self.config.mask_fill == "zero":
-                fill = (-self.mean[: self.pose_dim] / self.std[: self.pose_dim]).reshape(m, 3)
-            else:
-                fill = pose.new_zeros(m, 3)
-            pose = torch.where(mask[..., None], pose, fill.expand_as(pose))
-        if self.config.mask_channel:
-            ind = pose.new_ones(b, t, m, 1) if mask is None else mask[..., None].to(pose.dtype)
-            pose = torch.cat([pose, ind], dim=-1)
-        # Unfold windows lazily: hist[:, i] = frames i..i+H-1 for target frame i+H.
-        hist = pose[:, :-1].unfold(1, h, 1).movedim(-1, 2)  # (B, T-H, H, M, c)
-        ctrl = control.unfold(1, h + 1, 1).movedim(-1, 2).reshape(b, t - h, -1)  # (B, T-H, 3(H+1))
-        if self.training and self.config.history_dropout > 0:
-            keep = torch.rand(b, t - h, h, 1, 1, device=xs.device) >= self.config.history_dropout
-            if self.config.mask_channel:
-                # Dropping a frame zeroes its poses; the indicator says what was observed.
-                hist = torch.cat([hist[..., :3] * keep, hist[..., 3:]], dim=-1)
-            else:
-                hist = hist * keep
-        if self.encoder is not None:
-            c = hist.shape[-1]
-            with torch.autocast(xs.device.type, dtype=torch.bfloat16, enabled=getattr(self, "_bf16", False)):
-                feat = self.encoder(hist.reshape(b * (t - h), h, m, c))
-            feat = feat.to(xs.dtype).reshape(b, t - h, -1)
-        else:
-            feat = hist.reshape(b, t - h, -1)
-        return torch.cat([feat, ctrl], dim=-1)
-
-    def _log_jacobian_std(self) -> torch.Tensor:
-        return -torch.log(self.std[: self.pose_dim].double()).sum().to(self.std.dtype)
+        pose, control = split(xs)
+        mean, _ = split(self.mean)
+        std, _ = split(self.std)
+        return self.encoder(pose, control, history_mask, -mean / std)
 
     # -- the API --------------------------------------------------------------------------
     def encode(self, clips: torch.Tensor, history_mask: Optional[torch.Tensor] = None,
-               state: Optional[State] = None):
+               state: Optional[State] = None) -> tuple[torch.Tensor, torch.Tensor, State]:
         """Frames t >= H of clips (B, T, D) -> latent z (B, T-H, 3M), log|det dz/dpose_cm|
-        (B, T-H) including the standardisation, and the final state."""
+        (B, T-H) including the standardisation, and the state after the last frame.
+
+        `history_mask` (B, T, M) bool, True = observed; `state` (default: zero) starts the
+        couplings' LSTMs at frame H."""
         self._check(clips, "clips")
         if clips.shape[-2] <= self.history:
             raise GraphMoGlowError(f"clips have {clips.shape[-2]} frames; need more than history={self.history}")
         xs = self._standardise(clips.to(self.mean.dtype))
         cond = self._conditioning(xs, history_mask)
-        target = self._to_nodes(xs[:, self.history :, : self.pose_dim])
-        z, logdet, state = self.flow(target, cond, state)
-        return z.reshape(*z.shape[:2], self.pose_dim), logdet + self._log_jacobian_std(), state
+        target = self._to_nodes(split(xs[:, self.history :])[0])
+        z, logdet, new_state = self.flow(target, cond, state)
+        return z.reshape(*z.shape[:2], self.pose_dim), logdet + self._log_jacobian_std(), cast(State, new_state)
+
+    def _log_prob_and_state(self, clips: torch.Tensor, history_mask: Optional[torch.Tensor],
+                            state: Optional[State]) -> tuple[torch.Tensor, State]:
+        z, logdet, state = self.encode(clips, history_mask, state)
+        return gaussian_log_prob(z[..., None, :]) + logdet, state
 
     def log_prob(self, clips: torch.Tensor, history_mask: Optional[torch.Tensor] = None,
-                 state: Optional[State] = None, return_state: bool = False):
+                 state: Optional[State] = None) -> torch.Tensor:
         """log p (nats, cm space) of every frame t >= H of clips (B, T, D) -> (B, T - H).
 
-        `state` (default: zero) starts the couplings' LSTMs; ``return_state=True`` also
-        returns the state after the last frame."""
-        z, logdet, state = self.encode(clips, history_mask, state)
-        logp = gaussian_log_prob(z[..., None, :]) + logdet
-        return (logp, state) if return_state else logp
+        `history_mask` (B, T, M) bool, True = observed; `state` (default: zero) starts the
+        couplings' LSTMs at frame H."""
+        return self._log_prob_and_state(clips, history_mask, state)[0]
 
     def forward(self, clips: torch.Tensor, history_mask: Optional[torch.Tensor] = None) -> torch.Tensor:
         """Same as `log_prob` (so DistributedDataParallel's hooks see the training pass)."""
@@ -327,18 +317,20 @@ class MotionFlow(nn.Module):
         return torch.cat([history_mask.to(torch.bool), ones], dim=1)
 
     def log_prob_step(self, history: torch.Tensor, control: torch.Tensor, pose: torch.Tensor,
-                      state: State, history_mask: Optional[torch.Tensor] = None):
-        """One frame: history (B, H, D), control (B, 3), pose (B, 3M) -> (logp (B,), state)."""
+                      state: State, history_mask: Optional[torch.Tensor] = None) -> tuple[torch.Tensor, State]:
+        """One frame: history (B, H, D), control (B, 3), pose (B, 3M) cm, the state before
+        the frame, history_mask (B, H, M) -> (log p (B,) nats, the state after the frame)."""
         window = self._step_window(history, control, pose)
-        logp, state = self.log_prob(window, self._step_mask(history_mask, window.shape[0]),
-                                    state=state, return_state=True)
+        logp, state = self._log_prob_and_state(window, self._step_mask(history_mask, window.shape[0]), state)
         return logp[:, 0], state
 
     def sample_step(self, history: torch.Tensor, control: torch.Tensor, state: State,
                     temperature: float = 1.0, history_mask: Optional[torch.Tensor] = None,
-                    z: Optional[torch.Tensor] = None):
-        """One generated frame: -> (pose (B, 3M) cm, state).  z (B, 3M) replaces the draw
-        from N(0, temperature^2) when given (then `temperature` is ignored)."""
+                    z: Optional[torch.Tensor] = None) -> tuple[torch.Tensor, State]:
+        """One generated frame: history (B, H, D), control (B, 3) -> (pose (B, 3M) cm, state).
+
+        z (B, 3M) replaces the draw from N(0, temperature^2) when given (then `temperature`
+        is ignored)."""
         b = history.shape[0]
         placeholder = history.new_zeros(b, self.pose_dim)  # the target never conditions itself
         window = self._step_window(history, control, placeholder)
@@ -346,10 +338,10 @@ class MotionFlow(nn.Module):
         cond = self._conditioning(xs, self._step_mask(history_mask, b))
         if z is None:
             z = torch.randn(b, self.pose_dim, device=xs.device, dtype=xs.dtype) * temperature
-        zn = self._to_nodes(z.to(xs.dtype))[:, None]
-        x, _, state = self.flow.inverse(zn, cond, state)
+        zn = self._to_nodes(z.to(xs.dtype).reshape(b, self.n_joints, 3))[:, None]
+        x, _, new_state = self.flow.inverse(zn, cond, state)
         pose = x.reshape(b, self.pose_dim) * self.std[: self.pose_dim] + self.mean[: self.pose_dim]
-        return pose, state
+        return pose, cast(State, new_state)
 
     @torch.no_grad()
     def data_init(self, clips: torch.Tensor, history_mask: Optional[torch.Tensor] = None) -> None:
@@ -363,9 +355,11 @@ class MotionFlow(nn.Module):
         self.train(was)
 
 
-def build_model(config: ModelConfig, skeleton: Skeleton, mean: Any, std: Any) -> MotionFlow:
-    """The flow for `config.model` (mg, smg, stmg) on `skeleton`, standardising with mean/std."""
-    return MotionFlow(config, skeleton, np.asarray(mean), np.asarray(std))
+def build_model(config: ModelConfig, skeleton: Skeleton, mean: ArrayLike, std: ArrayLike,
+                bf16: bool = False) -> MotionFlow:
+    """The flow for `config.model` (mg, smg, stmg) on `skeleton`, standardising with mean/std
+    (D,) cm; `bf16` = bfloat16 autocast for the graph convolutions and LSTMs."""
+    return MotionFlow(config, skeleton, np.asarray(mean), np.asarray(std), bf16)
 
 
-__all__ = ["MODELS", "ModelConfig", "MotionFlow", "State", "build_model", "nll_stats"]
+__all__ = ["MODELS", "ModelConfig", "MotionFlow", "State", "build_model"]

@@ -262,8 +262,7 @@ def _setup(model_cfg: ModelConfig, train_cfg: TrainConfig, data_dir: str | Path,
     random.seed(train_cfg.seed)
     np.random.seed(train_cfg.seed)
     torch.manual_seed(train_cfg.seed)
-    model = build_model(model_cfg, data.skeleton, data.meta["mean"], data.meta["std"]).to(dev)
-    model.set_bf16(bf16)
+    model = build_model(model_cfg, data.skeleton, data.meta["mean"], data.meta["std"], bf16=bf16).to(dev)
     opt, sched = make_optimizer(model, train_cfg)
     return _Run(model, model, opt, sched, train_cfg, data, train_ds, _val_subset(val_ds, train_cfg.val_windows),
                 dev, rank == 0, world > 1, Path(out))

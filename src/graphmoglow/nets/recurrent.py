@@ -5,9 +5,10 @@ the flattened x_b1 and the conditioning (history + controls) to the LSTM (MoGlow
 STMG first run an S-GCN over x_b1 as a graph signal (Eq. 11) and feed its flattened
 features (Eq. 13).  The last layer is zero-initialised so every coupling starts as a fixed
 scale (sigmoid(2)) and zero shift, Glow's trick for a stable start.  The LSTM state (h, c)
-is explicit: passed in, returned.  With ``bf16`` the graph convolutions and the LSTM run
-under bfloat16 autocast (CPU AMX / GPU tensor cores); the outputs return as float32 so
-log-dets stay in float32.
+is explicit: passed in, returned.  With ``bf16`` (a constructor argument; the owning model
+changes it only through `MotionFlow.set_bf16`) the graph convolutions and the LSTM run
+under bfloat16 autocast (CPU AMX / GPU tensor cores); the outputs return in the
+parameters' dtype (float32) so log-dets stay in float32.
 """
 
 from __future__ import annotations
@@ -36,11 +37,12 @@ class CouplingNet(nn.Module):
         adjacency: partition tensor for the S-GCN, or None for MG (no graph convolution).
         gcn_features: F, S-GCN channels per node.
         gcn_layers: S-GCN layers.
+        bf16: run the S-GCN and the LSTM under bfloat16 autocast.
     """
 
     def __init__(self, nodes: int, in_channels: int, out_channels: int, cond_dim: int,
                  hidden: int, lstm_layers: int = 2, adjacency: Optional[np.ndarray] = None,
-                 gcn_features: int = 16, gcn_layers: int = 2):
+                 gcn_features: int = 16, gcn_layers: int = 2, bf16: bool = False):
         super().__init__()
         self.nodes, self.out_channels = nodes, out_channels
         self.gcn = None if adjacency is None else SGCN(adjacency, in_channels, gcn_features, gcn_layers)
@@ -49,11 +51,12 @@ class CouplingNet(nn.Module):
         self.out = nn.Linear(hidden, 2 * nodes * out_channels)
         nn.init.zeros_(self.out.weight)
         nn.init.zeros_(self.out.bias)
-        self.bf16 = False
+        self.bf16 = bf16
         self._step_key: tuple | None = None
         self._step_weights: list[tuple[torch.Tensor, torch.Tensor]] = []
 
-    def forward(self, x1: torch.Tensor, cond: torch.Tensor, state: Optional[LSTMState] = None):
+    def forward(self, x1: torch.Tensor, cond: torch.Tensor,
+                state: Optional[LSTMState] = None) -> tuple[torch.Tensor, torch.Tensor, LSTMState]:
         b, t = x1.shape[:2]
         dtype = self.out.weight.dtype  # float32 (or float64 in tests), whatever ran inside
         # One frame without gradients (sampling, step-by-step scoring): nn.LSTM re-packs its

@@ -1,10 +1,11 @@
-"""ST-GCN history encoder (Eq. 12): S-GCN, then a temporal convolution, residual, per layer.
+"""ST-GCN history network (Eq. 12): S-GCN, then a temporal convolution, residual, per block.
 
-Part of `graphmoglow.nets`; STMG's couplings share one encoder ("ST-GCN is applied to the
-past history of frames with the same features used in each such step").  Input: the H
-history poses of each target frame as a graph signal (N, H, V, C_in); output: the features
-of the most recent history frame and their mean over the H frames, flattened over nodes,
-(N, 2 V F).  The most recent frame carries the dynamics, the mean the slower context.
+Part of `graphmoglow.nets`; `nets.conditioning.HistoryEncoder` runs it on the history poses
+and STMG's couplings share its features ("ST-GCN is applied to the past history of frames
+with the same features used in each such step").  Input: the H history poses of each target
+frame as a graph signal (N, H, V, C_in); output: the features of the most recent history
+frame and their mean over the H frames, flattened over nodes, (N, 2 V F).  The most recent
+frame carries the dynamics, the mean the slower context.
 """
 
 from __future__ import annotations
@@ -43,8 +44,11 @@ class STGCNBlock(nn.Module):
         return torch.relu(y + self.residual(x))
 
 
-class HistoryEncoder(nn.Module):
-    """ST-GCN layers over the history poses; features of the last frame and the time mean.
+class STGCN(nn.Sequential):
+    """ST-GCN blocks over the history poses; features of the last frame and the time mean.
+
+    A `Sequential` of the `STGCNBlock`s (its parameters are named ``0.*``, ``1.*``, ...,
+    which keeps the checkpoint keys ``encoder.blocks.k.*`` of `HistoryEncoder`).
 
     Arguments:
         adjacency: (K, V, V) partition tensor.
@@ -56,14 +60,11 @@ class HistoryEncoder(nn.Module):
 
     def __init__(self, adjacency: np.ndarray, in_channels: int, features: int,
                  layers: int = 2, kernel: int = 9):
-        super().__init__()
         dims = [in_channels] + [features] * layers
-        self.blocks = nn.ModuleList(
-            STGCNBlock(adjacency, a, b, kernel) for a, b in zip(dims[:-1], dims[1:])
-        )
+        super().__init__(*(STGCNBlock(adjacency, a, b, kernel) for a, b in zip(dims[:-1], dims[1:])))
         self.out_dim = 2 * adjacency.shape[-1] * features
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        for block in self.blocks:
-            x = block(x)
+        """x (N, H, V, C_in) -> (N, 2 V F)."""
+        x = super().forward(x)
         return torch.cat([x[:, -1].flatten(1), x.mean(dim=1).flatten(1)], dim=-1)
