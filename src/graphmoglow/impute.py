@@ -150,9 +150,8 @@ def map_impute(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndar
     model.eval()
     for p in model.parameters():
         p.requires_grad_(False)
-    bf16_before = getattr(model, "_bf16", False)
-    if hasattr(model, "set_bf16"):
-        model.set_bf16(cfg.bf16)
+    bf16_before = model.bf16
+    model.set_bf16(cfg.bf16)
     try:
         for b0 in batches:
             sl = slice(b0, min(n, b0 + cfg.batch_size))
@@ -168,8 +167,7 @@ def map_impute(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndar
     finally:
         for p, g in zip(model.parameters(), grads):
             p.requires_grad_(g)
-        if hasattr(model, "set_bf16"):
-            model.set_bf16(bf16_before)
+        model.set_bf16(bf16_before)
         model.train(was_training)
     return out, report
 
