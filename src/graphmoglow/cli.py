@@ -25,8 +25,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "evaluate": ("graphmoglow.evaluate", "footstep, bone-length and marker-error metrics"),
     "render": ("graphmoglow.viz", "3D stick-figure GIF/MP4 and frame strips"),
     "export": ("graphmoglow.export", "write a sequence as BVH"),
-    "demo": ("graphmoglow.report", "short end-to-end run: prepare, train, generate, reconstruct, evaluate, render"),
-    "reproduce": ("graphmoglow.report", "the paper's experiment grid and report (Tables I and II)"),
+    "demo": ("graphmoglow.demo", "short end-to-end run: prepare, train, generate, reconstruct, evaluate, render"),
+    "reproduce": ("graphmoglow.experiment", "the paper's experiment grid and report (Tables I and II)"),
 }
 
 

@@ -2,8 +2,8 @@
 
 Sits on top of `graphmoglow.metrics` and reads sequence files (`graphmoglow.sampling`,
 docs/CONTRACTS.md).  `evaluate_sequences` is the Python entry point the report calls for every
-model, setting, baseline and for the ground truth; `plot_footstep_curves` draws curves like
-the paper's Figs. 6 and 7 (black dots at v_tol^95).
+model, setting, baseline and for the ground truth; ``--plot`` draws the footstep curves with
+`graphmoglow.figures.plot_footstep_curves` (the paper's Figs. 6 and 7).
 
 Which frames are measured:
 
@@ -23,13 +23,13 @@ sets of equally long sequences (the JSON records both lengths).
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
-from .atomic import atomic_path, save_json
+from .atomic import save_json
 from .errors import GraphMoGlowError, InputFileError
+from .figures import plot_footstep_curves
 from .metrics import bone_analysis, diversity, foot_skating, footsteps_both, hidden_marker_error
 from .metrics.bones import reference_lengths
 from .metrics.footsteps import DEFAULT_V_TOLS, FootstepResult
@@ -183,56 +183,6 @@ def evaluate_sequences(
             "footstep counts are per sequence and not comparable as they stand"
         )
     return result
-
-
-def _curve_of(result: Any, definition: str) -> tuple[np.ndarray, np.ndarray, float | None]:
-    """(v_tol, count, v_tol_95) from a FootstepResult, a footsteps dict or an evaluate dict."""
-    if isinstance(result, FootstepResult):
-        return result.v_tol, result.count, result.v_tol_95
-    if isinstance(result, Mapping):
-        if "footsteps" in result:
-            result = result["footsteps"]
-        if definition == "robust" and "robust" in result:
-            result = result["robust"]
-        if "curve" in result:
-            c = result["curve"]
-            return np.asarray(c["v_tol"], float), np.asarray(c["count"], float), result.get("v_tol_95")
-    raise GraphMoGlowError("cannot find a footstep curve in the result given to the plot")
-
-
-def plot_footstep_curves(results: Mapping[str, Any], path: str | Path, definition: str = "moglow",
-                         title: str | None = None) -> None:
-    """Footstep count against tolerance for every labelled result, black dots at v_tol^95.
-
-    Arguments:
-        results: {label: FootstepResult, ``footsteps`` dict or `evaluate_sequences` dict}.
-        path: PNG (or any matplotlib format) written atomically.
-        definition: which curve of a dict result to draw, ``"moglow"`` or ``"robust"``.
-    """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    if not results:
-        raise GraphMoGlowError("no footstep curves to plot")
-    fig, ax = plt.subplots(figsize=(5.5, 3.6), dpi=110)
-    try:
-        for label, res in results.items():
-            v, count, v95 = _curve_of(res, definition)
-            ax.plot(v, count, label=label, lw=1.4)
-            if v95 is not None:
-                ax.plot([v95], [float(np.interp(v95, v, count))], "o", color="black", ms=4)
-        ax.set_xlabel("tolerance $v_{tol}$ (cm/s)")
-        ax.set_ylabel("footsteps per sequence $f_{est}$")
-        ax.set_title(title or f"footstep analysis ({definition})")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-        fig.tight_layout()
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp)
-    finally:
-        plt.close(fig)
 
 
 # --- command line ------------------------------------------------------------------------

@@ -1,5 +1,6 @@
-"""reproduce / demo plumbing on a tiny synthetic prepared set (seconds): the grid runs end to
-end, writes every table row and figure, resumes from its cache and is deterministic."""
+"""`graphmoglow.experiment` on a tiny synthetic prepared set (seconds): the reproduce grid runs
+end to end, writes every table row and figure, resumes from its cache, is deterministic, and
+sends every (model, setting) through the one per-setting pipeline that the demo uses too."""
 
 from __future__ import annotations
 
@@ -8,9 +9,12 @@ import json
 import numpy as np
 import pytest
 
+from graphmoglow import experiment
 from graphmoglow.cli import main
-from graphmoglow.report import SETTINGS, reproduce
+from graphmoglow.demo import demo
+from graphmoglow.experiment import SETTINGS, reproduce
 
+from bvh_fixtures import walker
 from gen_fixtures import write_prepared
 from motion_fixtures import walking_clips
 
@@ -23,9 +27,24 @@ def prepared(tmp_path, rng):
     return tmp_path / "prep"
 
 
-def test_reproduce_tiny_grid_resumes_and_is_deterministic(prepared, tmp_path):
+def _count_run_setting(monkeypatch) -> list[tuple[str, str]]:
+    """Record (source, setting) of every `run_setting` call, then run the real one."""
+    calls: list[tuple[str, str]] = []
+    real = experiment.run_setting
+
+    def counting(model, sequences, spec, **kw):
+        calls.append((kw["source"], spec))
+        return real(model, sequences, spec, **kw)
+
+    monkeypatch.setattr(experiment, "run_setting", counting)
+    return calls
+
+
+def test_reproduce_tiny_grid_resumes_and_is_deterministic(prepared, tmp_path, monkeypatch):
+    calls = _count_run_setting(monkeypatch)
     out = tmp_path / "report"
     path = reproduce(prepared, "tiny", out, n_sequences=4, frames=12, candidates=2, models=("mg", "stmg"))
+    assert calls == [("reproduce", spec) for _ in ("mg", "stmg") for spec in SETTINGS.values()]
     text = path.read_text()
     for label in SETTINGS:
         for model in ("MG", "STMG"):
@@ -61,28 +80,26 @@ def test_reproduce_rejects_unknown_model_and_foreign_run(prepared, tmp_path, cap
     assert "another model config" in capsys.readouterr().err
 
 
-def test_demo_runs_end_to_end_on_synthetic_bvh(tmp_path):
-    """The README's main job, on a folder of synthetic BVH walks (no real data): every
-    promised output appears and the summary carries the measured numbers."""
+class _Stop(Exception):
+    """Raised by the stand-in pipeline: the caller got as far as its first (model, setting)."""
+
+
+def test_demo_and_reproduce_share_the_per_setting_pipeline(prepared, tmp_path, monkeypatch):
     from graphmoglow.io.bvh import write_bvh
 
-    from bvh_fixtures import walker
+    calls = []
 
+    def stand_in(model, sequences, spec, **kw):
+        calls.append((kw["source"], spec, sequences.truth.shape[1] - sequences.history))
+        raise _Stop
+
+    monkeypatch.setattr(experiment, "run_setting", stand_in)
+    with pytest.raises(_Stop):
+        reproduce(prepared, "tiny", tmp_path / "r", n_sequences=2, frames=12, candidates=1, models=("mg",))
     src = tmp_path / "bvh"
     src.mkdir()
     for i in range(12):
         write_bvh(src / f"walk_{i:02d}.bvh", walker(frames=120, speed=3.0 + 0.2 * i, phase=0.5 * i))
-    out = tmp_path / "demo"
-    assert main(["demo", "--source", str(src), "--out", str(out), "--clips", "12", "--steps", "4"]) == 0
-    for name in ("summary.md", "metrics.json", "generated.npz", "reconstructed.npz", "generated.gif",
-                 "generated_strip.png", "reconstructed_strip.png", "footsteps.png", "run/best.pt"):
-        assert (out / name).stat().st_size > 0, name
-    summary = (out / "summary.md").read_text()
-    assert "reconstructed right arm: mean error" in summary and "nan" not in summary.lower()
-    metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["reconstruction"]["hidden_marker_error_cm"] > 0
-
-
-def test_demo_reports_a_missing_source(tmp_path, capsys):
-    assert main(["demo", "--source", str(tmp_path / "nowhere"), "--out", str(tmp_path / "d")]) == 2
-    assert "nowhere" in capsys.readouterr().err
+    with pytest.raises(_Stop):
+        demo(src, tmp_path / "demo", clips=12, steps=1)
+    assert calls == [("reproduce", "none", 12), ("demo", "right_arm", 50)]

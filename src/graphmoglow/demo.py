@@ -1,0 +1,122 @@
+"""`graphmoglow demo`: the short end-to-end run (about 100 s on 2 cores), the README's main job.
+
+prepare a subset of the Bandai clips -> train a small STMG -> generate with the right arm
+hidden in the seed, reconstruct it and evaluate (one `experiment.run_setting` call: the same
+per-setting pipeline as `reproduce`) -> footstep plot, GIF and strips -> summary.md.  Sits on
+top of every other job; nothing calls it but the command line.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from .atomic import save_json, save_with
+from .errors import GraphMoGlowError
+from .tables import RECONSTRUCTION_METRICS, fmt
+
+#: The demo's model: an STMG small enough to train 600 steps in about 1.5 minutes on 2 cores.
+DEMO_SETS = ("hidden=64", "gcn_features=8", "stgcn_features=8", "train.batch_size=16",
+             "train.warmup=50", "train.eval_every=100", "train.ckpt_every=100", "train.val_windows=64")
+DEFAULT_BANDAI = "../shared/data/bandai2_locomotion/bvh"
+#: Generated sequences and frames per sequence (after the seed history).
+DEMO_SEQUENCES, DEMO_FRAMES = 8, 50
+
+
+def demo(source: str | Path, out: str | Path, clips: int = 120, steps: int = 600, seed: int = 0) -> Path:
+    """prepare -> train -> generate (right arm hidden) -> reconstruct -> evaluate -> render;
+    returns the path of ``out/summary.md``."""
+    import time
+
+    from . import experiment
+    from .checkpoint import load_checkpoint
+    from .config import resolve_config
+    from .figures import plot_footstep_curves
+    from .prepare import PrepareConfig, find_sources, prepare
+    from .sampling import save_sequence
+    from .train import train
+    from .viz import render_animation, render_strip
+
+    log = experiment.log_line
+    t0 = time.time()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    files = find_sources([str(source)])
+    if not files:
+        raise GraphMoGlowError(f"{source}: no BVH or npz files found")
+    pick = [str(f) for f in files[:: max(1, len(files) // clips)][:clips]]
+    prep = out / "prepared"
+    log(f"prepare {len(pick)} of {len(files)} clips -> {prep}")
+    prepare(PrepareConfig(sources=pick, out=str(prep), window=40, seed=seed))
+
+    log(f"train a small STMG for {steps} steps")
+    mc, tc = resolve_config("stmg", "cpu", sets=list(DEMO_SETS), steps=steps, seed=seed)
+    run = out / "run"
+    train(mc, tc, prep, run, resume=(run / "last.pt").exists(), bf16=True, progress=False)
+    model, info = load_checkpoint(run / "best.pt")
+
+    seeds, data = experiment.test_sequences(prep, model.history, DEMO_FRAMES, DEMO_SEQUENCES)
+    skel, fps = data.skeleton, data.fps
+    truth = seeds.windows
+    sequences = experiment.EvaluationSet(truth, seeds.origin, skel, fps, model.history)
+    log(f"generate {len(truth)} sequences x {DEMO_FRAMES} frames with the right arm hidden in the seed, "
+        "reconstruct it (paper procedure), evaluate")
+    result = experiment.run_setting(model, sequences, "right_arm", procedures=(experiment.PAPER,),
+                                    checkpoint=run / "best.pt", source="demo", generated_path=out / "generated.npz",
+                                    key="demo_right_arm", seed=seed)
+    g, gen_metrics = result.generation, result.generation_metrics
+    rec = result.reconstructed["paper"]
+    save_sequence(out / "reconstructed.npz", rec, result.full_mask, np.zeros(truth.shape[:2], dtype=bool),
+                  np.arange(len(truth)), {**result.header, "procedure": "paper"}, origin=seeds.origin,
+                  ground_truth=truth)
+    paper = result.row.reconstructions["paper"]
+    rec_metrics = {k: paper[k] for k in RECONSTRUCTION_METRICS}
+    save_json(out / "metrics.json", {"generation": gen_metrics, "reconstruction": rec_metrics})
+    plot_footstep_curves({"GT": gen_metrics["reference"]["footsteps"], "STMG": gen_metrics["footsteps"]},
+                         out / "footsteps.png", reference="GT")
+    log("render")
+    render_animation(g["clips"][0], skel, out / "generated.gif", mask=g["mask"][0], generated=g["generated"][0],
+                     origin=seeds.origin[0], fps=fps, title="demo STMG: generated (orange)")
+    render_strip(g["clips"][0], skel, out / "generated_strip.png", mask=g["mask"][0], generated=g["generated"][0])
+    render_strip(rec[0], skel, out / "reconstructed_strip.png", mask=result.full_mask[0])
+    wall = time.time() - t0
+    summary = out / "summary.md"
+    fs, real = gen_metrics["footsteps"], gen_metrics["reference"]["footsteps"]
+    text = "\n".join([
+        "# graphmoglow demo",
+        "",
+        f"{len(pick)} Bandai clips, STMG {steps} steps (best val NLL {info['best_val_nll']:.3f} nats/dim), "
+        f"{len(truth)} sequences x {DEMO_FRAMES} frames, right arm hidden in the {model.history}-frame seed. "
+        f"Wall time {wall:.0f} s.",
+        "",
+        f"- footsteps (MoGlow definition): generated f_est {fmt(fs['f_est'])}, "
+        f"v95 {fmt(fs['v_tol_95'], 0)} cm/s; real {fmt(real['f_est'])}, v95 {fmt(real['v_tol_95'], 0)} cm/s",
+        f"- bone-length RMSE of generated frames: {fmt(gen_metrics['bones']['rmse_cm'], 3)} cm",
+        f"- reconstructed right arm: mean error {fmt(rec_metrics['hidden_marker_error_cm'])} cm, "
+        f"bone RMSE {fmt(rec_metrics['bone_rmse_cm'], 3)} cm",
+        "",
+        "Files: generated.npz, reconstructed.npz, metrics.json, footsteps.png, generated.gif, "
+        "generated_strip.png, reconstructed_strip.png, run/ (checkpoints, log.csv), prepared/.",
+        "",
+    ])
+    save_with(summary, lambda tmp: tmp.write_text(text))
+    log(f"done in {wall:.0f} s; see {summary}")
+    return summary
+
+
+# --- command line ----------------------------------------------------------------------------
+
+
+def add_demo_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--source", default=DEFAULT_BANDAI, help="BVH folder (default: the Bandai clips in ../shared)")
+    p.add_argument("--out", default="demo", help="output folder (default: demo/)")
+    p.add_argument("--clips", type=int, default=120, help="clips taken from the source (evenly spaced)")
+    p.add_argument("--steps", type=int, default=600, help="training steps (default 600: about 1.5 min)")
+    p.add_argument("--seed", type=int, default=0)
+
+
+def demo_command(args: argparse.Namespace) -> int:
+    demo(args.source, args.out, args.clips, args.steps, args.seed)
+    return 0
