@@ -41,7 +41,7 @@ def write_checkpoint(path, model, fps: float = 20.0) -> None:
 
 
 def write_prepared(root, clips_by_split: dict, mean, std, fps: float = 20.0, window: int = 16) -> None:
-    """A prepared data folder (docs/CONTRACTS.md) from lists of full clips per split."""
+    """A prepared data folder (docs/FORMATS.md) from lists of full clips per split."""
     import json
     from pathlib import Path
 
@@ -58,3 +58,52 @@ def write_prepared(root, clips_by_split: dict, mean, std, fps: float = 20.0, win
     meta = {"skeleton": sk.BANDAI21.to_dict(), "fps": fps, "units": "cm", "window": window, "overlap": 0.5,
             "mean": list(map(float, mean)), "std": list(map(float, std)), "splits": {}, "version": 1}
     (root / "meta.json").write_text(json.dumps(meta))
+
+
+class TensorSpy:
+    """A flow wrapper that records the (dtype, device) of every tensor going into or coming
+    out of ``initial_state``, ``sample_step`` and ``log_prob_step`` (and the poses
+    ``sample_step`` returns), so a test can prove that nothing was built in another dtype or
+    on another device than the model's."""
+
+    def __init__(self, model):
+        self.model = model
+        self.seen: list[tuple[torch.dtype, torch.device]] = []
+        self.sampled: list[torch.Tensor] = []
+
+    def __getattr__(self, name):
+        return getattr(self.model, name)
+
+    def _record(self, obj) -> None:
+        if isinstance(obj, torch.Tensor):
+            self.seen.append((obj.dtype, obj.device))
+        elif isinstance(obj, (tuple, list)):
+            for o in obj:
+                self._record(o)
+        elif isinstance(obj, dict):
+            for o in obj.values():
+                self._record(o)
+
+    def initial_state(self, batch_size):
+        state = self.model.initial_state(batch_size)
+        self._record(state)
+        return state
+
+    def sample_step(self, *args, **kwargs):
+        self._record((args, kwargs))
+        pose, state = self.model.sample_step(*args, **kwargs)
+        self._record((pose, state))
+        self.sampled.append(pose.detach().clone())
+        return pose, state
+
+    def log_prob_step(self, *args, **kwargs):
+        self._record((args, kwargs))
+        out = self.model.log_prob_step(*args, **kwargs)
+        self._record(out)
+        return out
+
+    def float_dtypes(self) -> set:
+        return {d for d, _ in self.seen if d.is_floating_point}
+
+    def devices(self) -> set:
+        return {dev for _, dev in self.seen}

@@ -11,7 +11,7 @@ from graphmoglow.baselines import make_filler
 from graphmoglow.cli import main
 from graphmoglow.evaluate import evaluate_sequences, plot_footstep_curves
 from graphmoglow.features import join
-from graphmoglow.sampling import save_sequence
+from graphmoglow.io.sequence import save_sequence
 from graphmoglow.skeleton import BANDAI21
 
 SK = BANDAI21
@@ -37,10 +37,10 @@ def walks(rng: np.random.Generator, n: int, t: int = 40, jitter_cm: float = 0.0,
     return np.stack(out).astype(np.float32)
 
 
-def write(path, clips, mask=None, generated=None, seed_index=None, ground_truth=None, header=None):
+def write(path, clips, hidden=None, generated=None, seed_index=None, ground_truth=None, header=None):
     n, t, _ = clips.shape
     save_sequence(
-        path, clips, np.zeros((n, t, M), bool) if mask is None else mask,
+        path, clips, np.zeros((n, t, M), bool) if hidden is None else hidden,
         np.zeros((n, t), bool) if generated is None else generated,
         np.arange(n) if seed_index is None else seed_index,
         {"skeleton": SK.to_dict(), "fps": FPS} if header is None else header,
@@ -109,13 +109,13 @@ def test_evaluate_command_reconstruction(tmp_path, rng):
     expected = np.linalg.norm((filled - truth)[..., : 3 * M].reshape(2, 40, M, 3), axis=-1)[mask].mean()
     ref, gen, out = tmp_path / "ref.npz", tmp_path / "rec.npz", tmp_path / "m.json"
     write(ref, truth)
-    write(gen, filled, mask=mask)  # no ground_truth: the reference (same shape) is used
+    write(gen, filled, hidden=mask)  # no ground_truth: the reference (same shape) is used
     assert main(["evaluate", "--reference", str(ref), "--generated", str(gen), "--task", "reconstruction",
                  "--out", str(out)]) == 0
     res = json.loads(out.read_text())
     assert res["hidden_marker_error_cm"] == pytest.approx(expected, rel=1e-5)
     assert res["hidden_marker_error_per_joint_cm"]["Hips"] is None
-    write(gen, filled, mask=mask, ground_truth=truth + 1.0)  # an explicit ground truth wins
+    write(gen, filled, hidden=mask, ground_truth=truth + 1.0)  # an explicit ground truth wins
     assert main(["evaluate", "--reference", str(ref), "--generated", str(gen), "--task", "reconstruction",
                  "--out", str(out)]) == 0
     assert json.loads(out.read_text())["hidden_marker_error_cm"] != pytest.approx(expected, rel=1e-3)
@@ -135,7 +135,7 @@ def test_evaluate_command_bad_input_one_line_and_output_kept(tmp_path, rng, caps
     write(gen, bad)
     assert main(args) == 2
     assert "NaN" in capsys.readouterr().err
-    write(gen, walks(rng, 3, t=30), mask=None)
+    write(gen, walks(rng, 3, t=30), hidden=None)
     assert main(args[:-2] + ["--task", "reconstruction", "--out", str(out)]) == 2
     assert "shape" in capsys.readouterr().err
     write(gen, walks(rng, 2), header={"fps": 20.0})  # no skeleton anywhere
@@ -151,3 +151,34 @@ def test_plot_footstep_curves_accepts_results(tmp_path, rng):
     png = tmp_path / "f.png"
     plot_footstep_curves({"MG": res, "ground truth": res["reference"]}, png, definition="robust")
     assert png.stat().st_size > 1000
+
+
+def test_evaluate_job_defaults_and_python_call(tmp_path, rng):
+    """EvaluateConfig, the CLI and evaluate_sequences share their defaults; evaluate_file
+    writes what the command writes."""
+    import argparse
+    import inspect
+    from dataclasses import fields
+
+    from graphmoglow.evaluate import EvaluateConfig, add_evaluate_arguments, evaluate_file
+    from graphmoglow.metrics.footsteps import DEFAULT_V_TOLS
+
+    parser = argparse.ArgumentParser()
+    add_evaluate_arguments(parser)
+    args = parser.parse_args(["--reference", "r.npz", "--generated", "g.npz", "--out", "m.json"])
+    cfg = EvaluateConfig(**{f.name: getattr(args, f.name) for f in fields(EvaluateConfig)})
+    assert cfg == EvaluateConfig(reference="r.npz", generated="g.npz", out="m.json")
+    sig = inspect.signature(evaluate_sequences).parameters
+    for name in ("task", "min_samples", "max_gap", "contact_cm", "slide_cm_s"):
+        assert sig[name].default == getattr(cfg, name), name
+    assert np.array_equal(np.arange(0.0, cfg.v_max + cfg.v_step / 2, cfg.v_step), DEFAULT_V_TOLS)
+    ref, gen = tmp_path / "ref.npz", tmp_path / "gen.npz"
+    write(ref, walks(rng, 3))
+    generated = np.zeros((3, 40), bool)
+    generated[:, 10:] = True
+    write(gen, walks(rng, 3, jitter_cm=0.5), generated=generated, seed_index=np.array([0, 0, 1]))
+    result = evaluate_file(EvaluateConfig(reference=str(ref), generated=str(gen), out=str(tmp_path / "py.json")))
+    assert main(["evaluate", "--reference", str(ref), "--generated", str(gen), "--out", str(tmp_path / "cli.json")]) == 0
+    assert json.loads((tmp_path / "py.json").read_text()) == json.loads((tmp_path / "cli.json").read_text()) == \
+        json.loads(json.dumps(result))
+    assert result["frames"] == "generated" and result["diversity"]["n_groups"] == 1

@@ -10,7 +10,7 @@ from graphmoglow.cli import main
 from graphmoglow.export import sequence_to_bvh
 from graphmoglow.features import from_world, to_world
 from graphmoglow.io.bvh import read_bvh
-from graphmoglow.sampling import save_sequence
+from graphmoglow.io.sequence import save_sequence
 
 from conftest import BANDAI, needs_shared
 from motion_fixtures import walking_clips

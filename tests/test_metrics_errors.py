@@ -79,3 +79,16 @@ def test_dataset_nll_units(rng):
     assert res["n_frames"] == 5 * 5
     with pytest.raises(GraphMoGlowError):
         dataset_nll(_GaussianFlow(), clips[:, :2])
+
+
+def test_dataset_nll_follows_the_model_dtype():
+    """A float64 flow scores float64 clips in float64 (not rounded to float32 on the way)."""
+    from gen_fixtures import tiny_model
+
+    model, data = tiny_model("mg")
+    model = model.double()
+    clips = data[:3].astype(np.float64) + 1e-7
+    res = dataset_nll(model, clips, batch_size=2)
+    with torch.no_grad():
+        logp = model.log_prob(torch.from_numpy(clips))
+    assert res["nats_per_frame"] == pytest.approx(-float(logp.sum()) / logp.numel(), rel=1e-12, abs=0)

@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 
+from graphmoglow import skeleton as sk
 from graphmoglow.errors import GraphMoGlowError
 from graphmoglow.masks import apply_mask, parse_mask
-from graphmoglow import skeleton as sk
 from graphmoglow.reconstruct import reconstruct
 
-from gen_fixtures import tiny_model
+from gen_fixtures import TensorSpy, tiny_model
 
 
 def _masked(data, spec, h, gaps=None, seed=0):
@@ -50,18 +51,41 @@ def test_holes_anywhere_and_candidates():
         assert not np.allclose(pose_out[mask], pose_in[mask])  # the hidden values were refilled
 
 
-def test_best_of_n_agrees_better_with_observed():
-    """With many candidates the chosen one fits the frame's observed markers no worse."""
+def test_mean_of_n_reduces_the_error_of_one_sample():
+    """Averaging 16 candidates reduces the sampling noise of the filled values."""
     model, data = tiny_model("mg")
     h = model.history
     clips = data[:4]
     mask = _masked(clips, "right_arm", h, gaps="6:16")
     one = reconstruct(model, clips, mask, samples=1, seed=0)
     many = reconstruct(model, clips, mask, samples=16, combine="mean", seed=0)
-    # averaging 16 samples reduces the sampling noise of the filled values
     err1 = np.abs(one - clips)[..., :63].reshape(4, 16, 21, 3)[mask].mean()
     err16 = np.abs(many - clips)[..., :63].reshape(4, 16, 21, 3)[mask].mean()
     assert err16 < err1
+
+
+def test_best_of_n_keeps_the_candidate_closest_to_the_observed_markers():
+    """combine="best": at every frame, the filled markers are those of the candidate whose
+    *observed* markers are nearest (squared cm) to the observation of that frame."""
+    model, data = tiny_model("mg")
+    h, n, b = model.history, 6, 4
+    clips = data[:b]
+    hidden = _masked(clips, "right_arm", h, gaps="6:16")  # frames 6..15 only: one forward pass
+    spy = TensorSpy(model)
+    out = reconstruct(spy, clips, hidden, samples=n, combine="best", seed=3)
+    assert len(spy.sampled) == 10  # one batch of n candidates per frame with holes
+    obs = clips[..., :63].reshape(b, 16, 21, 3)
+    filled = out[..., :63].reshape(b, 16, 21, 3)
+    picks = []
+    for t, cand in zip(range(6, 16), spy.sampled):
+        cand = cand.numpy().reshape(n, b, 21, 3)
+        err = (((cand - obs[None, :, t]) ** 2).sum(-1) * ~hidden[None, :, t]).sum(-1)  # (n, b)
+        best = err.argmin(0)
+        picks.extend(best.tolist())
+        chosen = cand[best, np.arange(b)]
+        assert np.array_equal(filled[:, t][hidden[:, t]], chosen[hidden[:, t]])
+        assert not np.allclose(filled[:, t][hidden[:, t]], cand.mean(0)[hidden[:, t]])
+    assert len(set(picks)) > 2  # the choice really varies: not always the first candidate
 
 
 def test_errors():
@@ -83,7 +107,7 @@ def test_reconstruct_command_npz_and_bvh(tmp_path, capsys):
     from gen_fixtures import write_checkpoint
 
     from graphmoglow.cli import main
-    from graphmoglow.sampling import load_sequence, save_sequence
+    from graphmoglow.io.sequence import load_sequence, save_sequence
 
     model, data = tiny_model("mg")
     ckpt = tmp_path / "m.pt"
@@ -98,9 +122,9 @@ def test_reconstruct_command_npz_and_bvh(tmp_path, capsys):
     assert "hidden-marker error" in capsys.readouterr().out
     seq = load_sequence(out)
     assert seq.clips.shape == clips.shape and np.array_equal(seq.ground_truth, clips)
-    assert seq.mask[:, : model.history, 2:5].all() and seq.mask.sum() == 3 * model.history * 3
+    assert seq.hidden[:, : model.history, 2:5].all() and seq.hidden.sum() == 3 * model.history * 3
     changed = np.abs(seq.clips - clips).reshape(-1, 66)[:, :63].reshape(3, 16, 21, 3).sum(-1) > 0
-    assert not (changed & ~seq.mask).any()  # only the masked joints changed
+    assert not (changed & ~seq.hidden).any()  # only the masked joints changed
     assert seq.header["hidden_marker_error_cm"] > 0
     # NaN input
     holey = tmp_path / "nan.npz"
@@ -112,7 +136,7 @@ def test_reconstruct_command_npz_and_bvh(tmp_path, capsys):
     assert main(["reconstruct", "--checkpoint", str(ckpt), "--input", str(holey), "--missing-from-input",
                  "--out", str(out)]) == 0
     seq = load_sequence(out)
-    assert np.isfinite(seq.clips).all() and seq.mask.sum() == 3 and seq.ground_truth is None
+    assert np.isfinite(seq.clips).all() and seq.hidden.sum() == 3 and seq.ground_truth is None
     # BVH input (written by export)
     bvh = tmp_path / "in.bvh"
     assert main(["export", str(src), "--bvh", str(bvh)]) == 0
@@ -120,3 +144,63 @@ def test_reconstruct_command_npz_and_bvh(tmp_path, capsys):
                  "--procedure", "paper", "--out", str(out)]) == 0
     seq = load_sequence(out)
     assert seq.clips.shape[0] == 1 and seq.clips.shape[1] >= 14 and np.isfinite(seq.clips).all()
+
+
+@pytest.mark.parametrize("procedure, samples, combine", [("fill", 3, "best"), ("fill", 3, "mean"), ("paper", 2, "best")])
+def test_float64_model_stays_float64(procedure, samples, combine):
+    """A float64 model reconstructs in float64 on its device: every tensor the passes build is
+    float64, observed float64 values come back bit-identical, and best-of-N fills are float64
+    candidates exactly (a float32 buffer anywhere would round them)."""
+    model, data = tiny_model("smg")
+    model = model.double()
+    h = model.history
+    clips = data[:2].astype(np.float64) + 1e-9  # not representable in float32
+    hidden = _masked(clips, "right_arm", h, gaps="1:3,9:12")
+    spy = TensorSpy(model)
+    out = reconstruct(spy, clips, hidden, procedure, samples, combine, seed=1)
+    assert out.dtype == np.float64
+    assert spy.float_dtypes() == {torch.float64} and spy.devices() == {model.mean.device}
+    pose_out, pose_in = out[..., :63].reshape(2, 16, 21, 3), clips[..., :63].reshape(2, 16, 21, 3)
+    assert np.array_equal(pose_out[~hidden], pose_in[~hidden]) and np.array_equal(out[..., 63:], clips[..., 63:])
+    if combine == "best" and procedure == "fill":
+        cands = np.concatenate([c.numpy().reshape(-1, 21, 3) for c in spy.sampled])
+        for i, t in zip(*np.nonzero(hidden.any(-1))):
+            j = hidden[i, t]
+            assert any(np.array_equal(pose_out[i, t][j], c[j]) for c in cands)
+
+
+def test_reconstruct_job_defaults_and_python_call(tmp_path):
+    """reconstruct(), ReconstructConfig and the CLI share their defaults (8 candidates,
+    averaged), and reconstruct_file writes what the command writes."""
+    import argparse
+    import inspect
+    from dataclasses import fields
+
+    from gen_fixtures import write_checkpoint
+
+    from graphmoglow.cli import main
+    from graphmoglow.io.sequence import load_sequence, save_sequence
+    from graphmoglow.reconstruct import ReconstructConfig, add_reconstruct_arguments, reconstruct_file
+
+    parser = argparse.ArgumentParser()
+    add_reconstruct_arguments(parser)
+    args = parser.parse_args(["--checkpoint", "c.pt", "--input", "i.npz", "--out", "o.npz"])
+    cfg = ReconstructConfig(**{f.name: getattr(args, f.name) for f in fields(ReconstructConfig)})
+    assert cfg == ReconstructConfig(checkpoint="c.pt", input="i.npz", out="o.npz")
+    sig = inspect.signature(reconstruct).parameters
+    assert (sig["samples"].default, sig["combine"].default, sig["procedure"].default) == \
+        (cfg.samples, cfg.combine, cfg.procedure) == (8, "mean", "fill")
+    model, data = tiny_model("mg")
+    ckpt = tmp_path / "m.pt"
+    write_checkpoint(ckpt, model)
+    src = tmp_path / "in.npz"
+    save_sequence(src, data[:2], np.zeros((2, 16, 21), bool), np.zeros((2, 16), bool), np.arange(2),
+                  {"skeleton": sk.BANDAI21.to_dict(), "fps": 20.0})
+    path = reconstruct_file(ReconstructConfig(checkpoint=str(ckpt), input=str(src), out=str(tmp_path / "py.npz"),
+                                              mask="right_arm", seed=5))
+    assert main(["reconstruct", "--checkpoint", str(ckpt), "--input", str(src), "--mask", "right_arm", "--seed", "5",
+                 "--out", str(tmp_path / "cli.npz")]) == 0
+    py, cli = load_sequence(path), load_sequence(tmp_path / "cli.npz")
+    for name in ("clips", "hidden", "generated", "seed_index", "origin", "ground_truth"):
+        assert np.array_equal(getattr(py, name), getattr(cli, name)), name
+    assert py.header["settings"]["samples"] == 8 and py.header["hidden_marker_error_cm"] > 0

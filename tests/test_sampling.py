@@ -2,16 +2,15 @@
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 import torch
 
 from graphmoglow.errors import GraphMoGlowError
-from graphmoglow.sampling import cut_seeds, generate, load_sequence, save_sequence
+from graphmoglow.io.sequence import load_sequence
+from graphmoglow.sampling import GenerateConfig, cut_seeds, generate, generate_file
 
-from gen_fixtures import tiny_model
+from gen_fixtures import TensorSpy, tiny_model
 from motion_fixtures import walking_clips
 
 
@@ -58,16 +57,16 @@ def test_hidden_seed_markers_do_not_leak(rng):
     seeds, controls = data[:2, :h].copy(), data[:2, h : h + 4, -3:]
     mask = np.zeros((2, h, 21), bool)
     mask[:, :, [18, 19, 20]] = True
-    a = generate(model, seeds, controls, frames=4, mask=mask, seed=3)
+    a = generate(model, seeds, controls, frames=4, hidden=mask, seed=3)
     changed = seeds.copy()
     changed[:, :, 18 * 3 : 21 * 3] += 50.0  # move the hidden arm far away
-    b = generate(model, changed, controls, frames=4, mask=mask, seed=3)
+    b = generate(model, changed, controls, frames=4, hidden=mask, seed=3)
     assert np.array_equal(a["clips"][:, h:], b["clips"][:, h:])
-    assert a["mask"][:, :h, 18:21].all() and not a["mask"][:, h:].any()
+    assert a["hidden"][:, :h, 18:21].all() and not a["hidden"][:, h:].any()
     c = generate(model, changed, controls, frames=4, seed=3)  # unmasked: the arm matters
     assert not np.allclose(c["clips"][:, h:], b["clips"][:, h:])
-    with pytest.raises(GraphMoGlowError, match="mask has shape"):
-        generate(model, seeds, controls, frames=4, mask=mask[:, :2])
+    with pytest.raises(GraphMoGlowError, match="hidden has shape"):
+        generate(model, seeds, controls, frames=4, hidden=mask[:, :2])
 
 
 def test_cut_seeds_windows_skips_and_reuse(rng):
@@ -79,6 +78,8 @@ def test_cut_seeds_windows_skips_and_reuse(rng):
     assert np.array_equal(s.windows[3], clips[1][12:24])
     more = cut_seeds(clips, 12, 7)
     assert more.report["seeds_reused"] == 2 and more.names[5] == "1"
+    # a reused window is the same seed window: rows 5, 6 repeat rows 0, 1
+    assert more.window_index.tolist() == [0, 2, 3, 1, 4, 0, 2]  # numbered in (clip, start) order
     with pytest.raises(GraphMoGlowError, match="no clip has the 40 frames"):
         cut_seeds(clips, 40, None, source="x")
 
@@ -91,28 +92,6 @@ def test_origin_of_later_windows_follows_the_clip(rng):
     whole = to_world(clip[None].astype(np.float64), np.array([[10.0, -5.0, 0.3]]))[0]
     part = to_world(s.windows[1:2].astype(np.float64), s.origin[1:2])[0]
     np.testing.assert_allclose(part, whole[12:24], atol=1e-3)
-
-
-def test_sequence_file_round_trip(tmp_path, rng):
-    clips = walking_clips(2, 7, rng)
-    mask = np.zeros((2, 7, 21), bool)
-    mask[1, 2, 3] = True
-    gen = np.zeros((2, 7), bool)
-    gen[:, 4:] = True
-    path = tmp_path / "s.npz"
-    save_sequence(path, clips, mask, gen, np.array([0, 0]), {"fps": 30.0, "seed": 1}, ground_truth=clips)
-    seq = load_sequence(path)
-    assert np.array_equal(seq.clips, clips) and np.array_equal(seq.mask, mask)
-    assert seq.fps == 30.0 and seq.header["seed"] == 1 and seq.ground_truth is not None
-    plain = tmp_path / "p.npz"
-    c = clips.copy()
-    c[0, 1, :3] = np.nan
-    np.savez(plain, clips=c)
-    seq = load_sequence(plain)
-    assert seq.mask[0, 1, 0] and seq.mask.sum() == 1 and seq.header == {}
-    with pytest.raises(ValueError):
-        save_sequence(path, clips, mask[:, :3], gen, np.array([0, 0]), {})
-    assert json.loads(str(np.load(path)["header"]))["fps"] == 30.0  # old file intact
 
 
 def test_generate_command(tmp_path, rng, capsys):
@@ -135,7 +114,7 @@ def test_generate_command(tmp_path, rng, capsys):
     seq = load_sequence(out)
     h = model.history
     assert seq.clips.shape == (4, h + 12, 66) and np.isfinite(seq.clips).all()
-    assert (seq.mask[:, :h].sum(-1) == 4).all() and not seq.mask[:, h:].any()
+    assert (seq.hidden[:, :h].sum(-1) == 4).all() and not seq.hidden[:, h:].any()
     assert seq.ground_truth is not None and np.array_equal(seq.ground_truth[:, :h], seq.clips[:, :h])
     assert seq.header["seed"] == 3 and seq.header["mask_fill"] == "zero" and seq.header["skeleton"]["name"] == "bandai21"
     assert seq.header["seeds"]["clips_too_short"] == 1
@@ -156,31 +135,98 @@ def test_generate_command(tmp_path, rng, capsys):
     assert "unknown group or joint 'tail'" in capsys.readouterr().err
 
 
-def test_prepared_split_takes_skeleton_and_fps_from_meta(tmp_path, rng):
-    """A header-less prepared split reads its skeleton and fps from the folder's meta.json."""
-    import json
-
-    from graphmoglow.sampling import load_sequence
-    from gen_fixtures import write_prepared
-    from motion_fixtures import walking_clips
-
-    clips = walking_clips(3, 30, rng)
-    flat = clips.reshape(-1, 66)
-    write_prepared(tmp_path / "prep", {"test": clips}, flat.mean(0), flat.std(0) + 1e-3, fps=25.0)
-    seq = load_sequence(tmp_path / "prep" / "test.npz")
-    assert seq.skeleton().name == "bandai21" and seq.fps == 25.0
-    (tmp_path / "prep" / "meta.json").write_text(json.dumps({"unrelated": 1}))
-    assert load_sequence(tmp_path / "prep" / "test.npz").skeleton().name == "edinburgh21"
+def test_seed_index_names_the_seed_window(rng):
+    """generate gives every row its seed's window (FORMATS.md), also when windows repeat."""
+    model, data = tiny_model("mg")
+    h = model.history
+    seeds, controls = data[[0, 1, 0], :h], data[[0, 1, 0], h : h + 2, -3:]
+    out = generate(model, seeds, controls, frames=2, samples=2, seed=1, seed_index=np.array([0, 1, 0]))
+    assert out["seed_index"].tolist() == [0, 0, 1, 1, 0, 0]
+    assert generate(model, seeds, controls, frames=2, seed=1)["seed_index"].tolist() == [0, 1, 2]
+    with pytest.raises(GraphMoGlowError, match="seed_index has shape"):
+        generate(model, seeds, controls, frames=2, seed_index=np.array([0, 1]))
 
 
-def test_load_sequence_rejects_a_plain_npy_file(tmp_path):
-    import numpy as np
-    import pytest
+def test_generate_float64_model_stays_float64():
+    """With a float64 model every tensor the loop builds is float64 on the model's device, and
+    the first generated frame equals a float64 step by hand: nothing is rounded to float32."""
+    model, data = tiny_model("stmg")
+    model = model.double()
+    h = model.history
+    rows = [0, 0, 1, 1]
+    seeds = data[:2, :h].astype(np.float64) + 1e-9  # not representable in float32
+    controls = data[:2, h : h + 3, -3:].astype(np.float64)
+    hidden = np.zeros((2, h, 21), bool)
+    hidden[:, :, 18:21] = True
+    spy = TensorSpy(model)
+    out = generate(spy, seeds, controls, frames=3, samples=2, hidden=hidden, seed=4)
+    assert out["clips"].dtype == np.float64
+    assert spy.float_dtypes() == {torch.float64} and spy.devices() == {model.mean.device}
+    assert np.array_equal(out["clips"][:, :h], seeds[rows])
+    x = torch.from_numpy(seeds[rows].copy())
+    x[..., :63].reshape(4, h, 21, 3)[torch.from_numpy(hidden[rows])] = 0.0
+    z = torch.randn(4, 63, generator=torch.Generator().manual_seed(4), dtype=torch.float64)
+    with torch.no_grad():
+        pose, _ = model.sample_step(x, torch.from_numpy(controls[rows, 0]), model.initial_state(4), 1.0,
+                                    torch.from_numpy(~hidden[rows]), z)
+    np.testing.assert_allclose(out["clips"][:, h, :63], pose.numpy(), rtol=0, atol=1e-12)
 
-    from graphmoglow.errors import InputFileError
-    from graphmoglow.sampling import load_sequence
 
-    path = tmp_path / "clips.npy"
-    np.save(path, np.zeros((2, 10, 66), np.float32))
-    with pytest.raises(InputFileError, match="not an npz archive"):
-        load_sequence(path)
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_generate_and_reconstruct_on_cuda_match_cpu():
+    """On a GPU model every tensor is on the GPU, and the same seed gives the CPU's numbers
+    (the latents are drawn on the CPU)."""
+    import copy
+
+    from graphmoglow.reconstruct import reconstruct
+
+    model, data = tiny_model("stmg")
+    h = model.history
+    hidden = np.zeros((3, h, 21), bool)
+    hidden[:, :, 18:21] = True
+    cpu = generate(model, data[:3, :h], data[:3, h : h + 5, -3:], 5, 2, hidden=hidden, seed=2)
+    spy = TensorSpy(copy.deepcopy(model).cuda())
+    gpu = generate(spy, data[:3, :h], data[:3, h : h + 5, -3:], 5, 2, hidden=hidden, seed=2)
+    assert spy.devices() == {spy.mean.device} and spy.mean.device.type == "cuda"
+    np.testing.assert_allclose(gpu["clips"], cpu["clips"], atol=1e-3)
+    full = np.zeros((3, 16, 21), bool)
+    full[:, 6:12, 18:21] = True
+    spy = TensorSpy(copy.deepcopy(model).cuda())
+    rec_gpu = reconstruct(spy, data[:3], full, samples=3, combine="best", seed=1)
+    assert spy.devices() == {spy.mean.device}
+    np.testing.assert_allclose(rec_gpu, reconstruct(model, data[:3], full, samples=3, combine="best", seed=1), atol=1e-3)
+
+
+def test_generate_job_from_python_equals_the_command(tmp_path, rng):
+    """generate_file(GenerateConfig) is what the command runs, with the same defaults."""
+    import argparse
+    from dataclasses import fields
+
+    from gen_fixtures import write_checkpoint, write_prepared
+
+    from graphmoglow.cli import main
+    from graphmoglow.sampling import add_generate_arguments
+
+    parser = argparse.ArgumentParser()
+    add_generate_arguments(parser)
+    args = parser.parse_args(["--checkpoint", "c.pt", "--data", "d", "--out", "o.npz"])
+    assert GenerateConfig(**{f.name: getattr(args, f.name) for f in fields(GenerateConfig)}) == \
+        GenerateConfig(checkpoint="c.pt", out="o.npz", data="d")
+    model, _ = tiny_model("smg")
+    ckpt = tmp_path / "m.pt"
+    write_checkpoint(ckpt, model)
+    clips = [walking_clips(1, 30, rng)[0] for _ in range(3)]
+    flat = np.concatenate(clips)
+    write_prepared(tmp_path / "prep", {"test": clips}, flat.mean(0), flat.std(0) + 1e-3)
+    common = dict(checkpoint=str(ckpt), data=str(tmp_path / "prep"), frames=12, seeds=5, samples=2, mask="left_leg", seed=7)
+    path = generate_file(GenerateConfig(out=str(tmp_path / "py.npz"), **common))
+    assert main(["generate", "--checkpoint", str(ckpt), "--data", str(tmp_path / "prep"), "--frames", "12", "--seeds", "5",
+                 "--samples", "2", "--mask", "left_leg", "--seed", "7", "--out", str(tmp_path / "cli.npz")]) == 0
+    py, cli = load_sequence(path), load_sequence(tmp_path / "cli.npz")
+    for name in ("clips", "hidden", "generated", "seed_index", "origin", "ground_truth"):
+        assert np.array_equal(getattr(py, name), getattr(cli, name)), name
+    # 3 clips hold one 16-frame window each: seeds 4 and 5 reuse windows 0 and 1
+    assert py.seed_index.tolist() == [0, 0, 1, 1, 2, 2, 0, 0, 1, 1]
+    assert py.header["settings"]["device"] == "cpu" and py.header["non_finite_sequences"] == 0
+    with pytest.raises(GraphMoGlowError, match="exactly one of --data and --seed-file"):
+        generate_file(GenerateConfig(checkpoint=str(ckpt), out=str(tmp_path / "x.npz")))

@@ -8,7 +8,7 @@ from PIL import Image
 
 from graphmoglow import skeleton as sk
 from graphmoglow.cli import main
-from graphmoglow.sampling import save_sequence
+from graphmoglow.io.sequence import save_sequence
 from graphmoglow.viz import FILLED, render_strip
 
 from motion_fixtures import walking_clips

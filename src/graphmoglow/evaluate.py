@@ -1,9 +1,12 @@
 """`graphmoglow evaluate`: the paper's metrics (and ours) for one file of generated motion.
 
-Sits on top of `graphmoglow.metrics` and reads sequence files (`graphmoglow.sampling`,
-docs/CONTRACTS.md).  `evaluate_sequences` is the Python entry point the report calls for every
-model, setting, baseline and for the ground truth; `plot_footstep_curves` draws curves like
-the paper's Figs. 6 and 7 (black dots at v_tol^95).
+Sits on top of `graphmoglow.metrics` and reads sequence files (`graphmoglow.io.sequence`,
+docs/FORMATS.md).  `evaluate_sequences` is the engine on arrays, which the report calls for
+every model, setting, baseline and for the ground truth; the job `evaluate_file`
+(`EvaluateConfig`; ``graphmoglow evaluate`` is a thin front on it) reads two sequence files and
+writes the metrics JSON; `plot_footstep_curves` draws curves like the paper's Figs. 6 and 7
+(black dots at v_tol^95).  Nothing here runs a model (no device to choose): the test NLL is
+`graphmoglow.metrics.errors.dataset_nll`.
 
 Which frames are measured:
 
@@ -12,7 +15,7 @@ Which frames are measured:
   placeholders, so including it would measure the data, not the model.  Sequences without
   generated frames are measured whole.
 * ``reconstruction``: every frame (the reconstructed motion is the whole take); the
-  hidden-marker error uses every (frame, joint) entry that ``mask`` marks as hidden.
+  hidden-marker error uses every (frame, joint) entry that ``hidden`` marks as hidden.
 
 The reference (ground truth) goes through the same footstep, bone-length and foot-skating
 analyses (the "ground truth" row of the tables); its per-bone mean lengths are the target of
@@ -23,6 +26,7 @@ sets of equally long sequences (the JSON records both lengths).
 from __future__ import annotations
 
 import argparse
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -30,6 +34,7 @@ import numpy as np
 
 from .atomic import atomic_path, save_json
 from .errors import GraphMoGlowError, InputFileError
+from .io.sequence import FALLBACK_FPS, SequenceData, load_sequence
 from .metrics import bone_analysis, diversity, foot_skating, footsteps_both, hidden_marker_error
 from .metrics.bones import reference_lengths
 from .metrics.footsteps import DEFAULT_V_TOLS, FootstepResult
@@ -82,7 +87,7 @@ def evaluate_sequences(
     generated_clips: np.ndarray | Sequence[np.ndarray],
     skeleton: Skeleton,
     fps: float,
-    mask: np.ndarray | None = None,
+    hidden: np.ndarray | None = None,
     ground_truth: np.ndarray | None = None,
     task: str = "generation",
     generated: np.ndarray | None = None,
@@ -100,7 +105,7 @@ def evaluate_sequences(
         reference_clips: ground-truth clips (N_r, T_r, D) or a list of (T_i, D).
         generated_clips: the motion to evaluate, (N, T, D) or a list.
         skeleton, fps: the clips' skeleton and frame rate.
-        mask: (N, T, M) bool, True = hidden; needed for the hidden-marker error.
+        hidden: (N, T, M) bool, True = hidden; needed for the hidden-marker error.
         ground_truth: (N, T, D) real motion for the same frames; for ``reconstruction`` it
             defaults to `reference_clips` when those have the same shape.
         task: ``"generation"`` or ``"reconstruction"`` (see the module docstring).
@@ -158,11 +163,11 @@ def evaluate_sequences(
                     "and the reference clips do not have the same shape"
                 )
             truth = ref_arr
-        if mask is None:
-            raise GraphMoGlowError("reconstruction needs the mask of hidden markers")
+        if hidden is None:
+            raise GraphMoGlowError("reconstruction needs the hidden markers")
         if not np.isfinite(np.asarray(truth)).all():
             raise GraphMoGlowError("ground truth holds NaN or infinite values")
-        hm = hidden_marker_error(np.asarray(generated_clips), truth, mask, skeleton)
+        hm = hidden_marker_error(np.asarray(generated_clips), truth, hidden, skeleton)
         result["hidden_marker_error_cm"] = hm["mean_cm"]
         result["hidden_marker_error_per_joint_cm"] = hm["per_joint_cm"]
         result["hidden_entries"] = hm["n_entries"]
@@ -235,76 +240,120 @@ def plot_footstep_curves(results: Mapping[str, Any], path: str | Path, definitio
         plt.close(fig)
 
 
-# --- command line ------------------------------------------------------------------------
+# --- the job ---------------------------------------------------------------------------------
 
 
-def _load(path: str) -> Any:
-    from .sampling import load_sequence  # the sequence-file contract lives there
+@dataclass
+class EvaluateConfig:
+    """Everything ``graphmoglow evaluate`` does, as one value; `evaluate_file` runs it.
 
-    return load_sequence(path)
+    Arguments:
+        reference: ground truth: a sequence file or a prepared split (npz with ``clips``).
+        generated: the sequence file written by generate / reconstruct.
+        out: METRICS.json to write.
+        task: ``generation`` or ``reconstruction`` (module docstring).
+        plot: footstep curves of generated vs reference (PNG), if given.
+        skeleton: preset overriding the files' headers (needed where they name none).
+        fps: frame rate overriding the headers (else the generated file's, the reference's,
+            `FALLBACK_FPS`).
+        v_max, v_step: footstep tolerance sweep 0..v_max by v_step, cm/s.
+        min_samples, max_gap: robust footsteps: shortest step and longest gap closed, samples.
+        contact_cm, slide_cm_s: foot skating: contact height above the lowest heel, sliding speed.
+    """
+
+    reference: str
+    generated: str
+    out: str
+    task: str = "generation"
+    plot: str | None = None
+    skeleton: str | None = None
+    fps: float | None = None
+    v_max: float = 300.0
+    v_step: float = 1.0
+    min_samples: int = 2
+    max_gap: int = 1
+    contact_cm: float = 1.0
+    slide_cm_s: float = 20.0
 
 
-def _skeleton_of(args: argparse.Namespace, gen: Any, ref: Any) -> Skeleton:
-    if args.skeleton:
-        if args.skeleton not in PRESETS:
-            raise GraphMoGlowError(f"unknown skeleton {args.skeleton!r}; presets: {', '.join(PRESETS)}")
-        return PRESETS[args.skeleton]
+def _skeleton_of(name: str | None, gen: SequenceData, ref: SequenceData) -> Skeleton:
+    if name:
+        if name not in PRESETS:
+            raise GraphMoGlowError(f"unknown skeleton {name!r}; presets: {', '.join(PRESETS)}")
+        return PRESETS[name]
     for seq in (gen, ref):
         if "skeleton" in seq.header:
             return Skeleton.from_dict(seq.header["skeleton"])
     raise InputFileError(gen.path, "no skeleton in the header; name one with --skeleton")
 
 
-def add_evaluate_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--reference", required=True, help="ground truth: a sequence file or a prepared split (npz with 'clips')")
-    p.add_argument("--generated", required=True, help="sequence file written by generate / reconstruct")
-    p.add_argument("--task", choices=TASKS, default="generation")
-    p.add_argument("--out", required=True, help="METRICS.json (written atomically)")
-    p.add_argument("--plot", help="footstep curves of generated vs reference (PNG)")
-    p.add_argument("--skeleton", help="preset, if the files' headers do not say (overrides them)")
-    p.add_argument("--fps", type=float, help="frame rate, if the header does not say (default 20)")
-    p.add_argument("--v-max", type=float, default=300.0, help="largest footstep tolerance, cm/s (300)")
-    p.add_argument("--v-step", type=float, default=1.0, help="footstep tolerance step, cm/s (1)")
-    p.add_argument("--min-samples", type=int, default=2, help="robust footsteps: shortest step in speed samples (2)")
-    p.add_argument("--max-gap", type=int, default=1, help="robust footsteps: longest gap closed, samples (1)")
-    p.add_argument("--contact-cm", type=float, default=1.0, help="foot skating: contact height above the lowest heel (1 cm)")
-    p.add_argument("--slide-cm-s", type=float, default=20.0, help="foot skating: sliding speed (20 cm/s)")
-
-
-def evaluate_command(args: argparse.Namespace) -> int:
-    if args.v_step <= 0 or args.v_max <= 0:
+def evaluate_file(cfg: EvaluateConfig) -> dict:
+    """Read both files, check they fit one skeleton, measure, write `cfg.out` (and
+    `cfg.plot`) and return the metrics dict written."""
+    if cfg.v_step <= 0 or cfg.v_max <= 0:
         raise GraphMoGlowError("--v-max and --v-step must be positive")
-    gen = _load(args.generated)
-    ref = _load(args.reference)
-    skeleton = _skeleton_of(args, gen, ref)
-    fps = float(args.fps) if args.fps else float(gen.header.get("fps", ref.header.get("fps", 20.0)))
-    for seq, path in ((gen, args.generated), (ref, args.reference)):
+    if cfg.task not in TASKS:
+        raise GraphMoGlowError(f"unknown task {cfg.task!r}; use {' or '.join(TASKS)}")
+    gen = load_sequence(cfg.generated)
+    ref = load_sequence(cfg.reference)
+    skeleton = _skeleton_of(cfg.skeleton, gen, ref)
+    fps = float(cfg.fps) if cfg.fps else float(gen.header.get("fps", ref.header.get("fps", FALLBACK_FPS)))
+    for seq, path in ((gen, cfg.generated), (ref, cfg.reference)):
         if seq.clips.shape[-1] != skeleton.pose_dim + 3:
             raise InputFileError(path, f"clips have {seq.clips.shape[-1]} channels; skeleton {skeleton.name} needs {skeleton.pose_dim + 3}")
         if "skeleton" in seq.header and tuple(seq.header["skeleton"].get("names", ())) != skeleton.names:
             raise InputFileError(path, f"its skeleton's joints differ from {skeleton.name}'s")
-    if args.task == "reconstruction" and gen.ground_truth is None and ref.clips.shape != gen.clips.shape:
-        raise InputFileError(args.generated, "no 'ground_truth' and the reference's clips have another shape, "
+    if cfg.task == "reconstruction" and gen.ground_truth is None and ref.clips.shape != gen.clips.shape:
+        raise InputFileError(cfg.generated, "no 'ground_truth' and the reference's clips have another shape, "
                              f"{ref.clips.shape} vs {gen.clips.shape}")
-    if args.task == "generation" and not gen.generated.any():
-        print("note: the generated file marks no frame as generated; every frame is evaluated")
     try:
         result = evaluate_sequences(
             ref.clips, gen.clips, skeleton, fps,
-            mask=gen.mask, ground_truth=gen.ground_truth, task=args.task,
+            hidden=gen.hidden, ground_truth=gen.ground_truth, task=cfg.task,
             generated=gen.generated, seed_index=gen.seed_index,
             reference_generated=ref.generated if ref.generated.any() else None,
-            v_tols=np.arange(0.0, args.v_max + args.v_step / 2, args.v_step),
-            min_samples=args.min_samples, max_gap=args.max_gap,
-            contact_cm=args.contact_cm, slide_cm_s=args.slide_cm_s,
+            v_tols=np.arange(0.0, cfg.v_max + cfg.v_step / 2, cfg.v_step),
+            min_samples=cfg.min_samples, max_gap=cfg.max_gap,
+            contact_cm=cfg.contact_cm, slide_cm_s=cfg.slide_cm_s,
         )
     except GraphMoGlowError as e:
-        raise InputFileError(args.generated, str(e)) from None
-    result["inputs"] = {"reference": str(args.reference), "generated": str(args.generated),
+        raise InputFileError(cfg.generated, str(e)) from None
+    result["inputs"] = {"reference": str(cfg.reference), "generated": str(cfg.generated),
                         "generated_header": {k: gen.header[k] for k in ("command", "model", "checkpoint", "seed") if k in gen.header}}
-    save_json(args.out, result)
-    if args.plot:
-        plot_footstep_curves({"generated": result, "ground truth": result["reference"]}, args.plot)
+    save_json(cfg.out, result)
+    if cfg.plot:
+        plot_footstep_curves({"generated": result, "ground truth": result["reference"]}, cfg.plot)
+    return result
+
+
+# --- command line ------------------------------------------------------------------------
+
+
+def add_evaluate_arguments(p: argparse.ArgumentParser) -> None:
+    d = EvaluateConfig
+    p.add_argument("--reference", required=True, help="ground truth: a sequence file or a prepared split (npz with 'clips')")
+    p.add_argument("--generated", required=True, help="sequence file written by generate / reconstruct")
+    p.add_argument("--task", choices=TASKS, default=d.task)
+    p.add_argument("--out", required=True, help="METRICS.json (written atomically)")
+    p.add_argument("--plot", default=d.plot, help="footstep curves of generated vs reference (PNG)")
+    p.add_argument("--skeleton", default=d.skeleton, help="preset, if the files' headers do not say (overrides them)")
+    p.add_argument("--fps", type=float, default=d.fps,
+                   help=f"frame rate, if the headers do not say (default {FALLBACK_FPS:g})")
+    p.add_argument("--v-max", type=float, default=d.v_max, help=f"largest footstep tolerance, cm/s ({d.v_max:g})")
+    p.add_argument("--v-step", type=float, default=d.v_step, help=f"footstep tolerance step, cm/s ({d.v_step:g})")
+    p.add_argument("--min-samples", type=int, default=d.min_samples,
+                   help=f"robust footsteps: shortest step in speed samples ({d.min_samples})")
+    p.add_argument("--max-gap", type=int, default=d.max_gap, help=f"robust footsteps: longest gap closed, samples ({d.max_gap})")
+    p.add_argument("--contact-cm", type=float, default=d.contact_cm,
+                   help=f"foot skating: contact height above the lowest heel ({d.contact_cm:g} cm)")
+    p.add_argument("--slide-cm-s", type=float, default=d.slide_cm_s, help=f"foot skating: sliding speed ({d.slide_cm_s:g} cm/s)")
+
+
+def evaluate_command(args: argparse.Namespace) -> int:
+    cfg = EvaluateConfig(**{f.name: getattr(args, f.name) for f in fields(EvaluateConfig)})
+    result = evaluate_file(cfg)
+    if cfg.task == "generation" and result["frames"] == "all":
+        print("note: the generated file marks no frame as generated; every frame was evaluated")
     fs, rf, b = result["footsteps"], result["reference"]["footsteps"], result["bones"]
     line = (f"f_est {fs['f_est']:.2f} (ground truth {rf['f_est']:.2f}), v_tol95 {fs['v_tol_95']} cm/s "
             f"(gt {rf['v_tol_95']}), robust f_est {fs['robust']['f_est']:.2f} (gt {rf['robust']['f_est']:.2f}), "
@@ -312,5 +361,5 @@ def evaluate_command(args: argparse.Namespace) -> int:
     if "hidden_marker_error_cm" in result and result["hidden_marker_error_cm"] is not None:
         line += f", hidden-marker error {result['hidden_marker_error_cm']:.2f} cm"
     print(line)
-    print(f"wrote {args.out}" + (f" and {args.plot}" if args.plot else ""))
+    print(f"wrote {cfg.out}" + (f" and {cfg.plot}" if cfg.plot else ""))
     return 0

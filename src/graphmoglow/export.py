@@ -1,7 +1,7 @@
 """BVH export of sequence files: joint rotations solved from joint positions.
 
 `graphmoglow export IN.npz --bvh OUT.bvh [--index i]` turns one sequence (features, cm;
-see `graphmoglow.sampling.load_sequence`) into a single-root BVH on the data's skeleton
+see `graphmoglow.io.sequence.load_sequence`) into a single-root BVH on the data's skeleton
 that standard importers (Blender, three.js BVHLoader) open.  It sits at the end of the
 pipeline, next to `graphmoglow.viz`, and writes through `graphmoglow.io.bvh.write_bvh`.
 
@@ -37,6 +37,7 @@ from scipy.spatial.transform import Rotation
 from .errors import GraphMoGlowError
 from .features import split, to_world
 from .io.bvh import BvhMotion, write_bvh
+from .io.sequence import FALLBACK_FPS
 from .skeleton import Skeleton
 
 ROOT_CHANNELS = ("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation")
@@ -152,11 +153,11 @@ def add_export_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bvh", required=True, help="BVH file to write")
     p.add_argument("--index", type=int, default=0, help="which sequence of the file (default 0)")
     p.add_argument("--skeleton", default=None, help="preset if the file has no header (default edinburgh21)")
-    p.add_argument("--fps", type=float, default=None, help="frame rate (default: the file's fps, else 20)")
+    p.add_argument("--fps", type=float, default=None, help=f"frame rate (default: the file's fps, else {FALLBACK_FPS:g})")
 
 
 def export_command(args: argparse.Namespace) -> int:
-    from .sampling import load_sequence
+    from .io.sequence import load_sequence
 
     seq = load_sequence(args.input)
     n = seq.clips.shape[0]

@@ -2,8 +2,9 @@
 
 Used by `graphmoglow generate` (hide markers in the seed history) and `graphmoglow
 reconstruct` (hide markers of complete files for evaluation).  A mask is a bool array
-(N, T, M) with **True = hidden / missing**; the model API's ``history_mask`` is its
-negation (True = observed).
+(N, T, M) called ``hidden`` wherever it is passed, with **True = hidden / missing**; only the
+model API's ``history_mask`` (graphmoglow.models) is its negation (True = observed), and the
+callers convert right where they call the model.
 
 Joint settings (``--mask``):
 
@@ -70,7 +71,7 @@ class MaskSetting:
         seed: int | None = 0,
         default_span: tuple[int, int] | None = None,
     ) -> np.ndarray:
-        """The mask (n_sequences, n_frames, n_joints), True = hidden.
+        """The hidden markers (n_sequences, n_frames, n_joints) bool, True = hidden.
 
         `default_span` = (start, end) frames hidden when no ``--gaps`` were given
         (all frames if None).  The same `seed` always gives the same mask.
@@ -185,16 +186,16 @@ def parse_gaps(text: str | None) -> tuple | None:
 
 
 def mask_from_nans(clips: np.ndarray) -> np.ndarray:
-    """Mask (..., T, M) of joints with any NaN coordinate in features (..., T, 3M+3)."""
+    """Hidden markers (..., T, M) bool: joints with any NaN coordinate in features (..., T, 3M+3)."""
     m = (clips.shape[-1] - 3) // 3
     pose = clips[..., : 3 * m].reshape(*clips.shape[:-1], m, 3)
     return np.isnan(pose).any(axis=-1)
 
 
-def apply_mask(clips: np.ndarray, mask: np.ndarray, value: float = np.nan) -> np.ndarray:
-    """A copy of features (..., T, 3M+3) with the hidden joints' coordinates set to `value`."""
+def apply_mask(clips: np.ndarray, hidden: np.ndarray, value: float = np.nan) -> np.ndarray:
+    """A copy of features (..., T, 3M+3) with the `hidden` (..., T, M) joints' coordinates set to `value`."""
     out = np.array(clips, copy=True)
-    m = mask.shape[-1]
+    m = hidden.shape[-1]
     pose = out[..., : 3 * m].reshape(*out.shape[:-1], m, 3)
-    pose[mask] = value
+    pose[hidden] = value
     return out

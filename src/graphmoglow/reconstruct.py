@@ -1,8 +1,12 @@
 """Missing-marker reconstruction by forward and time-reversed generation (paper Sec. III-C).
 
-Where it sits: uses a trained flow (graphmoglow.models API, docs/CONTRACTS.md), the masks of
-`graphmoglow.masks` and the sequence files of `graphmoglow.sampling`; evaluated by
-`graphmoglow.evaluate` (hidden-marker error, bone lengths, footsteps).
+Where it sits: uses a trained flow (the model API in docs/FORMATS.md), the missing-marker
+settings of `graphmoglow.masks` and the sequence files of `graphmoglow.io.sequence`; evaluated
+by `graphmoglow.evaluate` (hidden-marker error, bone lengths, footsteps).  `reconstruct` is the
+engine (arrays in, arrays out, on the model's device and in its dtype); `reconstruct_file`
+(`ReconstructConfig`; ``graphmoglow reconstruct`` is a thin front on it) reads the input,
+hides markers, fills them and writes a sequence file.  Missing markers are ``hidden``
+(N, T, M) bool arrays, True = missing.
 
 Two procedures (``--procedure``):
 
@@ -23,7 +27,9 @@ Two procedures (``--procedure``):
 
 Improvement over one sample (``--samples N --combine best|mean``): N candidate poses per
 frame; ``best`` keeps the candidate whose *observed* markers of the same frame agree best
-with the observation (squared cm), ``mean`` averages the candidates' missing markers.
+with the observation (squared cm), ``mean`` (the default, 8 candidates) averages the
+candidates' missing markers.  The N candidates run the conditioning network N times on the
+same history (the model API samples from a history, not from a computed conditioning).
 
 Guarantees: observed values and the controls come back bit-identical (the output is a copy of
 the input with only the missing entries replaced) and the output has the input's shape.
@@ -33,6 +39,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +47,8 @@ import numpy as np
 
 from .errors import GraphMoGlowError, InputFileError
 from .features import n_joints_of, reverse
+from .io.sequence import FALLBACK_FPS, load_sequence, save_sequence, sequence_header
+from .sampling import placement, to_numpy
 from .skeleton import Skeleton
 
 PROCEDURES = ("fill", "paper")
@@ -71,7 +80,7 @@ def _pick_state(state: Any, idx: Any) -> Any:
 def _pass(
     model: Any,
     work: np.ndarray,
-    known: np.ndarray,
+    hidden: np.ndarray,
     generate_all: bool,
     samples: int,
     combine: str,
@@ -79,36 +88,42 @@ def _pass(
 ) -> None:
     """One pass in time order over frames H..T-1 of work (B, T, D), in place.
 
-    `known` (B, T, M) marks markers observed or already filled (updated in place).
+    `hidden` (B, T, M) marks markers still to fill (cleared in place as they are filled).
     With `generate_all`, every frame t >= H is replaced by a generated pose (the paper's
-    forward pass); otherwise only unknown markers are filled and known ones condition.
+    forward pass); otherwise only hidden markers are filled and the others condition.
+    Tensors live on the model's device in its dtype (`sampling.placement`); `work` and
+    `hidden` are updated from them at the end.
     """
     import torch
 
+    device, dtype, np_dtype = placement(model)
     b, t_len, d = work.shape
     m = n_joints_of(d)
     h = model.history
-    x = torch.from_numpy(work)
-    kn = torch.from_numpy(known)
+    x = torch.as_tensor(work, device=device, dtype=dtype)
+    hid = torch.as_tensor(hidden, device=device)
+    rows = torch.arange(b, device=device)
     state = model.initial_state(b)
     for t in range(h, t_len):
         hist = x[:, t - h : t]
         ctrl = x[:, t, 3 * m :]
-        hmask = kn[:, t - h : t]
-        hmask_arg = None if bool(hmask.all()) else hmask
-        missing = ~kn[:, t]
+        # The model API's history_mask is True = observed: the negation of `hidden`.
+        history_mask = None if not bool(hid[:, t - h : t].any()) else ~hid[:, t - h : t]
+        missing = hid[:, t]
         if generate_all:
-            z = torch.randn(b, 3 * m, generator=gen)
-            pose, state = model.sample_step(hist, ctrl, state, 1.0, hmask_arg, z)
+            z = torch.randn(b, 3 * m, generator=gen, dtype=dtype).to(device)
+            pose, state = model.sample_step(hist, ctrl, state, 1.0, history_mask, z)
             x[:, t, : 3 * m] = pose
-            kn[:, t] = True
+            hid[:, t] = False
             continue
         if bool(missing.any()):
             n = samples
-            z = torch.randn(n * b, 3 * m, generator=gen)
+            z = torch.randn(n * b, 3 * m, generator=gen, dtype=dtype).to(device)
+            # The n candidates repeat the conditioning of identical histories n times (the
+            # model API has no sample-from-given-conditioning step).
             cand, _ = model.sample_step(
                 hist.repeat(n, 1, 1), ctrl.repeat(n, 1), _repeat_state(state, n), 1.0,
-                None if hmask_arg is None else hmask_arg.repeat(n, 1, 1), z,
+                None if history_mask is None else history_mask.repeat(n, 1, 1), z,
             )
             cand = cand.reshape(n, b, m, 3)
             obs = x[:, t, : 3 * m].reshape(b, m, 3)
@@ -119,18 +134,20 @@ def _pass(
             else:
                 # agreement with the observed markers of this very frame
                 err = ((cand - obs[None]) ** 2).sum(-1)  # (n, b, m)
-                err = (err * kn[:, t][None].to(err.dtype)).sum(-1)  # (n, b)
+                err = (err * (~missing)[None].to(err.dtype)).sum(-1)  # (n, b)
                 best = err.argmin(dim=0)
-                chosen = cand[best, torch.arange(b)]
+                chosen = cand[best, rows]
             merged = torch.where(missing[..., None], chosen, obs)
             x[:, t, : 3 * m] = merged.reshape(b, 3 * m)
-            kn[:, t] = True
+            hid[:, t] = False
         # Advance the recurrent state with the frame as it now stands (observed + filled).
-        _, state = model.log_prob_step(hist, ctrl, x[:, t, : 3 * m], state, hmask_arg)
+        _, state = model.log_prob_step(hist, ctrl, x[:, t, : 3 * m], state, history_mask)
+    work[...] = to_numpy(x, np_dtype)
+    hidden[...] = hid.cpu().numpy()
 
 
-def _check_filled(known: np.ndarray, t_len: int, h: int) -> None:
-    if not known.all():
+def _check_filled(hidden: np.ndarray, t_len: int, h: int) -> None:
+    if hidden.any():
         raise GraphMoGlowError(
             f"sequences of {t_len} frames are too short to fill holes in their first {h} frames "
             f"(the reverse pass needs at least {2 * h} frames)"
@@ -140,16 +157,25 @@ def _check_filled(known: np.ndarray, t_len: int, h: int) -> None:
 def reconstruct(
     model: Any,
     clips: np.ndarray,
-    mask: np.ndarray,
+    hidden: np.ndarray,
     procedure: str = "fill",
-    samples: int = 1,
-    combine: str = "best",
+    samples: int = 8,
+    combine: str = "mean",
     seed: int = 0,
 ) -> np.ndarray:
-    """Fill the masked markers of clips (N, T, D) cm; mask (N, T, M) True = missing.
+    """Fill the hidden markers of clips (N, T, D) cm; hidden (N, T, M) True = missing.
 
-    Returns a copy of `clips` in which only the masked pose entries are replaced (observed
-    values and controls are bit-identical; NaN inputs at masked entries are fine).
+    Arguments:
+        model: a MotionFlow; the work runs on its device and in its dtype.
+        clips: (N, T, D) features, cm (NaN at hidden entries is fine).
+        hidden: (N, T, M) bool, True = missing (to fill).
+        procedure: ``fill`` or ``paper`` (module docstring).
+        samples: candidate poses per frame (1 = a single sample).
+        combine: with ``samples > 1``, ``mean`` of the candidates or the ``best`` one.
+        seed: seeds the latent draws; the same seed gives the same output.
+
+    Returns a copy of `clips` (float32, float64 for a float64 model) in which only the hidden
+    pose entries are replaced (observed values and controls are bit-identical).
     """
     import torch
 
@@ -159,53 +185,54 @@ def reconstruct(
         raise GraphMoGlowError(f"unknown combine {combine!r}; choose {', '.join(COMBINE)}")
     if samples < 1:
         raise GraphMoGlowError("--samples must be >= 1")
-    clips = np.asarray(clips, dtype=np.float32)
-    mask = np.asarray(mask, dtype=bool)
+    _, _, np_dtype = placement(model)
+    clips = np.asarray(clips, dtype=np_dtype)
+    hidden = np.asarray(hidden, dtype=bool)
     n, t_len, d = clips.shape
     m = n_joints_of(d)
     h = model.history
-    if mask.shape != (n, t_len, m):
-        raise GraphMoGlowError(f"mask has shape {mask.shape}; expected {(n, t_len, m)}")
+    if hidden.shape != (n, t_len, m):
+        raise GraphMoGlowError(f"hidden has shape {hidden.shape}; expected {(n, t_len, m)}")
     if t_len <= h:
         raise GraphMoGlowError(f"sequences have {t_len} frames; reconstruction needs more than the history of {h}")
-    unmasked_nan = np.isnan(clips[..., : 3 * m].reshape(n, t_len, m, 3)).any(-1) & ~mask
+    unmasked_nan = np.isnan(clips[..., : 3 * m].reshape(n, t_len, m, 3)).any(-1) & ~hidden
     if unmasked_nan.any() or np.isnan(clips[..., 3 * m :]).any():
         raise GraphMoGlowError("NaN values outside the mask (or in the controls); mark them missing")
 
     work = clips.copy()
     pose = _poses(work)
-    pose[mask] = 0.0  # what the model is shown (and what mask_fill replaces)
-    known = ~mask
+    pose[hidden] = 0.0  # what the model is shown (and what mask_fill replaces)
+    todo = hidden.copy()  # still to fill; the passes clear it
     gen = torch.Generator().manual_seed(int(seed))
     model.eval()
     with torch.inference_mode():
         if procedure == "paper":
-            fwd, fwd_known = work.copy(), known.copy()
-            fwd_known[:, h:] = True
-            _pass(model, fwd, fwd_known, True, 1, combine, gen)
+            fwd, fwd_todo = work.copy(), todo.copy()
+            fwd_todo[:, h:] = False
+            _pass(model, fwd, fwd_todo, True, 1, combine, gen)
             # The generated future replaces the input after H, only as conditioning.
-            late = mask.copy()
+            late = hidden.copy()
             late[:, :h] = False
             pose[late] = _poses(fwd)[late]
             rev = reverse(fwd)
-            rev_known = np.ones_like(known)
-            rev_known[:, t_len - h :] = known[:, :h][:, ::-1]
-            _pass(model, rev, rev_known, False, samples, combine, gen)
-            _check_filled(rev_known, t_len, h)
-            early = mask.copy()
+            rev_todo = np.zeros_like(todo)
+            rev_todo[:, t_len - h :] = todo[:, :h][:, ::-1]
+            _pass(model, rev, rev_todo, False, samples, combine, gen)
+            _check_filled(rev_todo, t_len, h)
+            early = hidden.copy()
             early[:, h:] = False
             pose[early] = _poses(rev)[:, ::-1][early]
         else:
-            _pass(model, work, known, False, samples, combine, gen)
-            if not known.all():
+            _pass(model, work, todo, False, samples, combine, gen)
+            if todo.any():
+                still = todo.copy()
                 rev = reverse(work)
-                rev_known = known[:, ::-1].copy()
-                _pass(model, rev, rev_known, False, samples, combine, gen)
-                _check_filled(rev_known, t_len, h)
-                still = ~known
+                rev_todo = todo[:, ::-1].copy()
+                _pass(model, rev, rev_todo, False, samples, combine, gen)
+                _check_filled(rev_todo, t_len, h)
                 pose[still] = _poses(rev)[:, ::-1][still]
     out = clips.copy()
-    _poses(out)[mask] = pose[mask]
+    _poses(out)[hidden] = pose[hidden]
     return out
 
 
@@ -214,8 +241,6 @@ def reconstruct(
 
 def read_input(path: str | Path, skeleton: Skeleton, fps: float) -> tuple[np.ndarray, np.ndarray, dict]:
     """clips (N, T, D), origin (N, 3) and the input's header from a .npz or .bvh file."""
-    from .sampling import load_sequence
-
     path = Path(path)
     if path.suffix.lower() == ".bvh":
         # The same reader, joint selection, unit detection and features as `graphmoglow prepare`.
@@ -230,89 +255,130 @@ def read_input(path: str | Path, skeleton: Skeleton, fps: float) -> tuple[np.nda
     return seq.clips, seq.origin, seq.header
 
 
+# --- the job ---------------------------------------------------------------------------------
+
+
+@dataclass
+class ReconstructConfig:
+    """Everything ``graphmoglow reconstruct`` does, as one value; `reconstruct_file` runs it.
+
+    Arguments:
+        checkpoint: trained model (``graphmoglow train``).
+        input: sequence .npz (NaN where missing, or complete clips + `mask`), a prepared split
+            .npz, or a .bvh (resampled to the model's fps).
+        out: sequence file (.npz) to write.
+        mask: markers to hide in a complete input for evaluation (a setting of
+            `graphmoglow.masks.parse_mask`; the input is kept as ground truth); None: none.
+        gaps: frames `mask` covers (``--gaps`` syntax; None: the first H frames, as in the paper).
+        missing_from_input: the input's NaN markers are missing (filled) too.
+        procedure: ``fill`` or ``paper`` (module docstring).
+        samples: candidate poses per frame.
+        combine: ``mean`` or ``best`` of the candidates.
+        seed: random seed of the latents and random masks.
+        device: ``auto``, ``cpu``, ``cuda`` or ``cuda:N`` (`graphmoglow.train.pick_device`).
+    """
+
+    checkpoint: str
+    input: str
+    out: str
+    mask: str | None = None
+    gaps: str | None = None
+    missing_from_input: bool = False
+    procedure: str = "fill"
+    samples: int = 8
+    combine: str = "mean"
+    seed: int = 0
+    device: str = "cpu"
+
+
+def reconstruct_file(cfg: ReconstructConfig) -> Path:
+    """Load the model and the input, hide `cfg.mask` (and/or take the input's NaNs), fill
+    them and write the sequence file `cfg.out` (returned); with a ground truth the header
+    holds the hidden-marker error (``hidden_marker_error_cm``)."""
+    import json
+
+    from .checkpoint import load_checkpoint
+    from .masks import mask_from_nans, parse_mask
+    from .metrics.errors import hidden_marker_error
+    from .train import pick_device
+
+    model, info = load_checkpoint(cfg.checkpoint, map_location=pick_device(cfg.device))
+    skeleton = Skeleton.from_dict(info["skeleton"])
+    fps = float((info.get("data") or {}).get("fps", FALLBACK_FPS))
+    clips, origin, in_header = read_input(cfg.input, skeleton, fps)
+    n, t_len, d = clips.shape
+    if d != 3 * skeleton.n_joints + 3:
+        raise InputFileError(cfg.input, f"{d} channels; the checkpoint's skeleton needs {3 * skeleton.n_joints + 3}")
+    m = skeleton.n_joints
+    nan_hidden = mask_from_nans(clips)
+    if nan_hidden.any() and not cfg.missing_from_input:
+        raise InputFileError(cfg.input, f"{int(nan_hidden.sum())} markers are NaN; pass --missing-from-input to fill them")
+    hidden = nan_hidden.copy() if cfg.missing_from_input else np.zeros_like(nan_hidden)
+    ground_truth = None
+    if cfg.mask:
+        setting = parse_mask(cfg.mask, skeleton, cfg.gaps)
+        extra = setting.build(n, t_len, m, seed=cfg.seed, default_span=(0, model.history))
+        if not nan_hidden.any():
+            ground_truth = clips.copy()
+        hidden |= extra
+    elif cfg.gaps:
+        raise GraphMoGlowError("--gaps needs --mask (use --mask none to hide every marker in the gaps)")
+    if not hidden.any():
+        raise GraphMoGlowError(f"{cfg.input}: nothing is missing; give --mask or --missing-from-input")
+    t0 = time.perf_counter()
+    out = reconstruct(model, clips, hidden, cfg.procedure, cfg.samples, cfg.combine, cfg.seed)
+    seconds = time.perf_counter() - t0
+    header = sequence_header(
+        "reconstruct", skeleton, fps, model=model, checkpoint=cfg.checkpoint, seed=cfg.seed, settings=asdict(cfg),
+        input=str(Path(cfg.input).resolve()), seconds=round(seconds, 3),
+        input_header=in_header if len(json.dumps(in_header)) < 100_000 else {},
+    )
+    if ground_truth is not None:
+        header["hidden_marker_error_cm"] = hidden_marker_error(out, ground_truth, hidden, skeleton)["mean_cm"]
+    # Every input row is its own seed window.
+    save_sequence(cfg.out, out, hidden, np.zeros((n, t_len), bool), np.arange(n), header,
+                  origin=origin, ground_truth=ground_truth)
+    return Path(cfg.out)
+
+
 # --- command line ----------------------------------------------------------------------------
 
 
 def add_reconstruct_arguments(p: argparse.ArgumentParser) -> None:
+    d = ReconstructConfig
     p.add_argument("--checkpoint", required=True, help="trained model (graphmoglow train)")
     p.add_argument("--input", required=True,
                    help="sequence .npz (clips with NaN where missing, or complete clips + --mask), a prepared "
                         "split .npz, or a .bvh (resampled to the model's fps)")
-    p.add_argument("--mask", default=None,
+    p.add_argument("--mask", default=d.mask,
                    help="hide markers of a complete input for evaluation: none | right_arm | left_leg | "
                         "right_arm+left_leg | randomK | JOINT,...  (default span: the first H frames, as in the "
                         "paper; see --gaps).  The input is kept as ground_truth")
-    p.add_argument("--gaps", default=None, help="frames the mask covers: START:END[,...] or random:RATE:MEANLEN")
-    p.add_argument("--missing-from-input", action="store_true", help="missing markers = the input's NaN entries")
-    p.add_argument("--procedure", choices=PROCEDURES, default="fill",
+    p.add_argument("--gaps", default=d.gaps, help="frames the mask covers: START:END[,...] or random:RATE:MEANLEN")
+    p.add_argument("--missing-from-input", action="store_true", default=d.missing_from_input,
+                   help="missing markers = the input's NaN entries")
+    p.add_argument("--procedure", choices=PROCEDURES, default=d.procedure,
                    help="fill: forward pass over the observed take + reverse pass (default); paper: generate "
                         "the future from the masked past, reverse it and regenerate the past")
-    p.add_argument("--samples", type=int, default=8,
-                   help="candidate poses per frame (default 8; 1 = a single sample, 8x faster)")
-    p.add_argument("--combine", choices=COMBINE, default="mean",
+    p.add_argument("--samples", type=int, default=d.samples,
+                   help=f"candidate poses per frame (default {d.samples}; 1 = a single sample, {d.samples}x faster)")
+    p.add_argument("--combine", choices=COMBINE, default=d.combine,
                    help="with --samples > 1: mean = average of the candidates (default: on the Bandai test set "
                         "it beat best in all 12 model/mask cases, docs/RESULTS.md); best = the candidate that "
                         "matches the observed markers of the frame best")
-    p.add_argument("--seed", type=int, default=0, help="random seed (latents, random masks)")
+    p.add_argument("--seed", type=int, default=d.seed, help="random seed (latents, random masks)")
+    p.add_argument("--device", default=d.device, help=f"auto | cpu | cuda | cuda:N (default {d.device})")
     p.add_argument("--out", required=True, help="output sequence file (.npz)")
 
 
 def reconstruct_command(args: argparse.Namespace) -> int:
-    import json
-
-    from .masks import parse_mask
-    from .metrics.errors import hidden_marker_error
-    from .sampling import _mask_fill_of, save_sequence
-    from .checkpoint import load_checkpoint
-
-    model, info = load_checkpoint(args.checkpoint, map_location="cpu")
-    skeleton = Skeleton.from_dict(info["skeleton"])
-    meta = info.get("data") or {}
-    fps = float(meta.get("fps", 20.0))
-    clips, origin, in_header = read_input(args.input, skeleton, fps)
-    n, t_len, d = clips.shape
-    if d != 3 * skeleton.n_joints + 3:
-        raise InputFileError(args.input, f"{d} channels; the checkpoint's skeleton needs {3 * skeleton.n_joints + 3}")
-    m = skeleton.n_joints
-    nan_mask = np.isnan(clips[..., : 3 * m].reshape(n, t_len, m, 3)).any(-1)
-    if nan_mask.any() and not args.missing_from_input:
-        raise InputFileError(args.input, f"{int(nan_mask.sum())} markers are NaN; pass --missing-from-input to fill them")
-    mask = nan_mask.copy() if args.missing_from_input else np.zeros_like(nan_mask)
-    ground_truth = None
-    if args.mask:
-        setting = parse_mask(args.mask, skeleton, args.gaps)
-        extra = setting.build(n, t_len, m, seed=args.seed, default_span=(0, model.history))
-        if not nan_mask.any():
-            ground_truth = clips.copy()
-        mask |= extra
-    elif args.gaps:
-        raise GraphMoGlowError("--gaps needs --mask (use --mask none to hide every marker in the gaps)")
-    if not mask.any():
-        raise GraphMoGlowError(f"{args.input}: nothing is missing; give --mask or --missing-from-input")
-    t0 = time.perf_counter()
-    out = reconstruct(model, clips, mask, args.procedure, args.samples, args.combine, args.seed)
-    seconds = time.perf_counter() - t0
-    header = {
-        "command": "reconstruct",
-        "checkpoint": str(Path(args.checkpoint).resolve()),
-        "model": getattr(getattr(model, "config", None), "model", None),
-        "mask_fill": _mask_fill_of(model),
-        "input": str(Path(args.input).resolve()),
-        "settings": {k: v for k, v in vars(args).items()},
-        "seed": args.seed,
-        "skeleton": skeleton.to_dict(),
-        "fps": fps,
-        "history": model.history,
-        "seconds": round(seconds, 3),
-        "input_header": in_header if len(json.dumps(in_header)) < 100_000 else {},
-    }
-    msg = f"reconstructed {int(mask.sum())} missing markers in {n} sequences x {t_len} frames in {seconds:.2f} s"
-    if ground_truth is not None:
-        err = hidden_marker_error(out, ground_truth, mask, skeleton)
-        header["hidden_marker_error_cm"] = err["mean_cm"]
-        msg += f"; hidden-marker error {err['mean_cm']:.2f} cm"
-    seed_index = np.arange(n)
-    save_sequence(args.out, out, mask, np.zeros((n, t_len), bool), seed_index, header,
-                  origin=origin, ground_truth=ground_truth)
-    print(f"{msg} -> {args.out}")
+    cfg = ReconstructConfig(**{f.name: getattr(args, f.name) for f in fields(ReconstructConfig)})
+    path = reconstruct_file(cfg)
+    seq = load_sequence(path)
+    n, t_len, _ = seq.clips.shape
+    msg = (f"reconstructed {int(seq.hidden.sum())} missing markers in {n} sequences x {t_len} frames "
+           f"in {seq.header['seconds']:.2f} s")
+    if "hidden_marker_error_cm" in seq.header:
+        msg += f"; hidden-marker error {seq.header['hidden_marker_error_cm']:.2f} cm"
+    print(f"{msg} -> {path}")
     return 0

@@ -1,7 +1,7 @@
 """Stick-figure pictures of sequence files: 3D animations (GIF/MP4) and frame strips.
 
 `graphmoglow render IN.npz --out OUT.gif` animates one sequence of a sequence file (see
-`graphmoglow.sampling.load_sequence`) in world space: the root trajectory is integrated
+`graphmoglow.io.sequence.load_sequence`) in world space: the root trajectory is integrated
 from the controls (`features.to_world`, starting at the file's ``origin``), the camera
 follows the root, and the root's path is drawn on the floor.  Colours: real (seed /
 observed) frames blue, generated frames orange, and markers that were hidden or missing
@@ -161,7 +161,7 @@ def add_render_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def render_command(args: argparse.Namespace) -> int:
-    from .sampling import load_sequence
+    from .io.sequence import load_sequence
 
     if not args.out and not args.strip:
         raise GraphMoGlowError("nothing to do: give --out OUT.gif|OUT.mp4 and/or --strip OUT.png")
@@ -175,10 +175,10 @@ def render_command(args: argparse.Namespace) -> int:
     skel = seq.skeleton(args.skeleton)
     title = f"{Path(args.input).name} #{i}"
     if args.out:
-        render_animation(seq.clips[i], skel, args.out, seq.mask[i], seq.generated[i], seq.origin[i],
+        render_animation(seq.clips[i], skel, args.out, seq.hidden[i], seq.generated[i], seq.origin[i],
                          fps=args.fps or seq.fps, title=title)
         print(f"wrote {args.out} ({seq.clips.shape[1]} frames)")
     if args.strip:
-        render_strip(seq.clips[i], skel, args.strip, seq.mask[i], seq.generated[i], every=args.every, title=title)
+        render_strip(seq.clips[i], skel, args.strip, seq.hidden[i], seq.generated[i], every=args.every, title=title)
         print(f"wrote {args.strip}")
     return 0

@@ -1,4 +1,5 @@
-"""Motion file formats: BVH (`graphmoglow.io.bvh`) and MoGlow / Edinburgh npz (`graphmoglow.io.npz`).
+"""Motion file formats: BVH (`graphmoglow.io.bvh`), MoGlow / Edinburgh npz (`graphmoglow.io.npz`)
+and the sequence files that generate / reconstruct write (`graphmoglow.io.sequence`).
 
 Readers return plain arrays and raise `graphmoglow.errors.InputFileError` (file and line)
 for malformed input; `graphmoglow.prepare` turns what they return into training sets.

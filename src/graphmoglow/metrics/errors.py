@@ -14,7 +14,7 @@ Definitions (cm, root-local frame: the pose channels as they are):
   all pairs of samples of their mean per-joint distance over the generated frames; the result
   is the mean over groups.
 * Test-set NLL: ``-mean(model.log_prob(clips))`` (the model's log-likelihood of every pose frame
-  after its history, in the data's cm space, see docs/CONTRACTS.md), in nats per pose dimension
+  after its history, in the data's cm space, see docs/FORMATS.md), in nats per pose dimension
   and in bits per frame.
 """
 
@@ -105,14 +105,16 @@ def diversity(clips: np.ndarray, seed_index: np.ndarray, generated: np.ndarray |
 
 
 def dataset_nll(model: Any, clips: np.ndarray | Sequence[np.ndarray], batch_size: int = 64, device: Any = None) -> dict:
-    """Negative log-likelihood of test clips under a trained flow (docs/CONTRACTS.md model API).
+    """Negative log-likelihood of test clips under a trained flow (the model API in docs/FORMATS.md).
 
     Arguments:
         model: anything with ``history`` and ``log_prob(clips (B, T, D)) -> (B, T - H)`` (torch).
         clips: (N, T, D) windows, or a list of clips (scored one by one; each must be longer
             than the history).
         batch_size: windows per call.
-        device: where the batches go (default: stay on the CPU).
+        device: where the batches go (default: the device of the model's ``mean`` buffer, else
+            the CPU); they are built in that buffer's dtype (float32 without one), so a
+            float64 model scores float64 clips.
 
     Returns ``{"nats_per_dim", "nats_per_frame", "bits_per_frame", "n_frames"}``; dimensions are
     pose channels.  Eval mode (no dropout), no gradients; also the trainer's validation NLL.
@@ -126,6 +128,10 @@ def dataset_nll(model: Any, clips: np.ndarray | Sequence[np.ndarray], batch_size
     if not batches:
         raise GraphMoGlowError("test NLL needs at least one clip")
     total, frames, pose_dim = 0.0, 0, None
+    ref = getattr(model, "mean", None)
+    dtype = ref.dtype if isinstance(ref, torch.Tensor) else torch.float32
+    if device is None and isinstance(ref, torch.Tensor):
+        device = ref.device
     was_training = getattr(model, "training", False)
     if hasattr(model, "eval"):
         model.eval()
@@ -137,7 +143,7 @@ def dataset_nll(model: Any, clips: np.ndarray | Sequence[np.ndarray], batch_size
                         f"test NLL: a clip of {b.shape[1]} frames is not longer than the history ({model.history})"
                     )
                 pose_dim = b.shape[-1] - 3
-                logp = model.log_prob(torch.as_tensor(np.asarray(b, dtype=np.float32), device=device))
+                logp = model.log_prob(torch.as_tensor(np.asarray(b), device=device, dtype=dtype))
                 total += float(logp.double().sum())
                 frames += int(logp.numel())
     finally:

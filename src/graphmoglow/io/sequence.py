@@ -1,0 +1,218 @@
+"""Sequence files: what `generate` and `reconstruct` write and `evaluate`, `render`, `export` read.
+
+The format (docs/FORMATS.md, "Sequence files") is an npz with
+
+* ``clips`` float32 (N, T, D): features in cm, the prepared layout (NaN where missing);
+* ``mask`` bool (N, T, M): True where a marker was *hidden* from the model (in Python this
+  array is called ``hidden`` everywhere: one name, one polarity);
+* ``generated`` bool (N, T): frames the model produced;
+* ``seed_index`` int64 (N,): the distinct seed window each row continues -- rows that reuse a
+  window (samples of one history, or windows reused because more seeds were asked for than
+  the data has) share it; reconstruct writes one per input row;
+* ``origin`` float64 (N, 3): world root (x, z, theta) at frame 0;
+* ``ground_truth`` float32 (N, T, D), optional: the real motion of the same frames;
+* ``header``: a 0-d str array holding the JSON built by `sequence_header`.
+
+Any npz with a (N, T, 3M+3) ``clips`` array reads too (MoGlow's files, prepared splits); its
+missing fields get neutral defaults, and a header-less prepared split takes its skeleton and
+fps from the folder's ``meta.json``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from ..atomic import save_npz
+from ..errors import GraphMoGlowError, InputFileError
+from ..features import n_joints_of
+from ..masks import mask_from_nans
+from ..skeleton import PRESETS, Skeleton
+
+#: Frame rate (fps) assumed where neither a file's header nor a checkpoint records one
+#: (MoGlow's and the prepared sets' rate).
+FALLBACK_FPS = 20.0
+
+
+@dataclass
+class SequenceData:
+    """The contents of a sequence file.
+
+    Arguments:
+        clips: (N, T, D) float32 features, cm, prepared layout (NaN where missing).
+        hidden: (N, T, M) bool, True where a marker was hidden / missing (the file's ``mask``).
+        generated: (N, T) bool, frames produced by the model.
+        seed_index: (N,) int64, the distinct seed window (or input row) each row comes from.
+        origin: (N, 3) float64 root (x, z, theta) at frame 0.
+        ground_truth: (N, T, D) float32 or None.
+        header: the JSON header as a dict ({} for plain MoGlow npz files).
+        path: the file it came from.
+    """
+
+    clips: np.ndarray
+    hidden: np.ndarray
+    generated: np.ndarray
+    seed_index: np.ndarray
+    origin: np.ndarray
+    ground_truth: np.ndarray | None
+    header: dict
+    path: str = ""
+
+    def skeleton(self, fallback: str | None = None) -> Skeleton:
+        """The header's skeleton, else preset `fallback`, else the 21-joint Edinburgh layout."""
+        if "skeleton" in self.header:
+            return Skeleton.from_dict(self.header["skeleton"])
+        name = fallback or "edinburgh21"
+        if name not in PRESETS:
+            raise GraphMoGlowError(f"unknown skeleton {name!r}; presets: {', '.join(PRESETS)}")
+        skel = PRESETS[name]
+        if skel.n_joints != self.clips.shape[-1] // 3 - 1:
+            raise InputFileError(self.path, f"{self.clips.shape[-1]} channels do not fit skeleton {name}")
+        return skel
+
+    @property
+    def fps(self) -> float:
+        """The header's frame rate, else `FALLBACK_FPS`."""
+        return float(self.header.get("fps", FALLBACK_FPS))
+
+
+def sequence_header(
+    command: str,
+    skeleton: Skeleton,
+    fps: float,
+    *,
+    model: Any = None,
+    checkpoint: str | Path | None = None,
+    seed: int | None = None,
+    settings: Mapping[str, Any] | None = None,
+    **extra: Any,
+) -> dict:
+    """The JSON header of a sequence file (every writer builds it here).
+
+    Arguments:
+        command: what wrote the file (``"generate"``, ``"reconstruct"``, ``"reproduce"``, ``"demo"``).
+        skeleton: the clips' skeleton (stored as ``Skeleton.to_dict()``).
+        fps: the clips' frame rate.
+        model: the flow that produced the motion; records its kind (``model``), ``mask_fill``
+            (how hidden history markers were replaced), ``history`` (H) and the torch version.
+        checkpoint: the checkpoint it came from (stored as an absolute path).
+        seed: the random seed of the run.
+        settings: the job's options (e.g. ``dataclasses.asdict`` of its config).
+        extra: further JSON-ready fields, stored after the ones above in the order given.
+    """
+    header: dict[str, Any] = {"command": command}
+    if checkpoint is not None:
+        header["checkpoint"] = str(Path(checkpoint).resolve())
+    if model is not None:
+        import torch
+
+        config = getattr(model, "config", None)
+        header["model"] = getattr(config, "model", None)
+        header["mask_fill"] = str(getattr(config, "mask_fill", "unknown"))
+        header["history"] = int(model.history)
+        header["torch"] = torch.__version__
+    if settings is not None:
+        header["settings"] = dict(settings)
+    if seed is not None:
+        header["seed"] = int(seed)
+    header["skeleton"] = skeleton.to_dict()
+    header["fps"] = float(fps)
+    header.update(extra)
+    return header
+
+
+def save_sequence(
+    path: str | Path,
+    clips: np.ndarray,
+    hidden: np.ndarray,
+    generated: np.ndarray,
+    seed_index: np.ndarray,
+    header: dict,
+    origin: np.ndarray | None = None,
+    ground_truth: np.ndarray | None = None,
+) -> None:
+    """Write a sequence file atomically (an existing file survives a failure).
+
+    Arguments are the fields of `SequenceData` (``hidden`` is stored as ``mask``); float
+    arrays are stored as float32 (``origin`` float64, zeros if None).
+    """
+    n, t, d = clips.shape
+    m = n_joints_of(d)
+    if hidden.shape != (n, t, m) or generated.shape != (n, t) or seed_index.shape != (n,):
+        raise ValueError(f"sequence arrays disagree: clips {clips.shape}, hidden {hidden.shape}, generated {generated.shape}")
+    arrays: dict[str, Any] = {
+        "clips": clips.astype(np.float32, copy=False),
+        "mask": hidden.astype(bool, copy=False),
+        "generated": generated.astype(bool, copy=False),
+        "seed_index": seed_index.astype(np.int64, copy=False),
+        "origin": (np.zeros((n, 3)) if origin is None else origin).astype(np.float64, copy=False),
+        "header": np.array(json.dumps(header)),
+    }
+    if ground_truth is not None:
+        arrays["ground_truth"] = ground_truth.astype(np.float32, copy=False)
+    save_npz(path, **arrays)
+
+
+def _prepared_header(path: Path) -> dict:
+    """Skeleton and fps of a prepared split (``DIR/test.npz`` beside ``DIR/meta.json``), so
+    that header-less prepared files render and export with their own joint names."""
+    meta_path = path.parent / "meta.json"
+    if not meta_path.exists():
+        return {}
+    try:
+        meta = json.loads(meta_path.read_text())
+        return {"skeleton": meta["skeleton"], "fps": float(meta["fps"]), "source": str(meta_path)}
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError):
+        return {}  # not a prepared folder's meta: behave as for any plain npz
+
+
+def load_sequence(path: str | Path) -> SequenceData:
+    """Read a sequence file, or any npz with a (N, T, 3M+3) ``clips`` array (MoGlow's files,
+    prepared splits): missing fields get neutral defaults (hidden from NaNs, nothing generated,
+    one seed window per row)."""
+    path = Path(path)
+    try:
+        z = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as e:
+        if not path.exists():
+            raise
+        raise InputFileError(path, f"not a readable npz file ({e})") from None
+    if not isinstance(z, np.lib.npyio.NpzFile):
+        raise InputFileError(path, "not an npz archive (a single .npy array?); expected an npz with 'clips'")
+    with z:
+        if "clips" not in z:
+            raise InputFileError(path, f"no 'clips' array (found: {', '.join(z.files)})")
+        clips = np.asarray(z["clips"], dtype=np.float32)
+        if clips.ndim == 2:
+            clips = clips[None]
+        if clips.ndim != 3:
+            raise InputFileError(path, f"'clips' has shape {clips.shape}; expected (N, T, 3M+3)")
+        try:
+            m = n_joints_of(clips.shape[-1])
+        except ValueError as e:
+            raise InputFileError(path, str(e)) from None
+        n, t, _ = clips.shape
+        hidden = np.asarray(z["mask"], dtype=bool) if "mask" in z else mask_from_nans(clips)
+        generated = np.asarray(z["generated"], dtype=bool) if "generated" in z else np.zeros((n, t), bool)
+        seed_index = np.asarray(z["seed_index"], dtype=np.int64) if "seed_index" in z else np.arange(n)
+        origin = np.asarray(z["origin"], dtype=np.float64) if "origin" in z else np.zeros((n, 3))
+        gt = np.asarray(z["ground_truth"], dtype=np.float32) if "ground_truth" in z else None
+        header: dict = {}
+        if "header" in z:
+            try:
+                header = json.loads(str(z["header"]))
+            except json.JSONDecodeError as e:
+                raise InputFileError(path, f"header is not JSON ({e})") from None
+    if not header:
+        header = _prepared_header(path)
+    if hidden.shape != (n, t, m) or generated.shape != (n, t) or origin.shape != (n, 3):
+        raise InputFileError(path, f"mask/generated/origin shapes {hidden.shape}/{generated.shape}/{origin.shape} do not match clips {clips.shape}")
+    if seed_index.shape != (n,):
+        raise InputFileError(path, f"seed_index has shape {seed_index.shape}; expected ({n},)")
+    if gt is not None and gt.shape != clips.shape:
+        raise InputFileError(path, f"ground_truth {gt.shape} does not match clips {clips.shape}")
+    return SequenceData(clips, hidden, generated, seed_index, origin, gt, header, str(path))
