@@ -35,7 +35,7 @@ def demo(source: str | Path, out: str | Path, clips: int = 120, steps: int = 600
     from .config import resolve_config
     from .figures import plot_footstep_curves
     from .prepare import PrepareConfig, find_sources, prepare
-    from .sampling import save_sequence
+    from .io.sequence import save_sequence
     from .train import train
     from .viz import render_animation, render_strip
 
@@ -77,9 +77,9 @@ def demo(source: str | Path, out: str | Path, clips: int = 120, steps: int = 600
     plot_footstep_curves({"GT": gen_metrics["reference"]["footsteps"], "STMG": gen_metrics["footsteps"]},
                          out / "footsteps.png", reference="GT")
     log("render")
-    render_animation(g["clips"][0], skel, out / "generated.gif", mask=g["mask"][0], generated=g["generated"][0],
+    render_animation(g["clips"][0], skel, out / "generated.gif", mask=g["hidden"][0], generated=g["generated"][0],
                      origin=seeds.origin[0], fps=fps, title="demo STMG: generated (orange)")
-    render_strip(g["clips"][0], skel, out / "generated_strip.png", mask=g["mask"][0], generated=g["generated"][0])
+    render_strip(g["clips"][0], skel, out / "generated_strip.png", mask=g["hidden"][0], generated=g["generated"][0])
     render_strip(rec[0], skel, out / "reconstructed_strip.png", mask=result.full_mask[0])
     wall = time.time() - t0
     summary = out / "summary.md"

@@ -192,7 +192,8 @@ def run_setting(model: Any, sequences: EvaluationSet, spec: str, *, procedures: 
     from .evaluate import evaluate_sequences
     from .masks import parse_mask
     from .reconstruct import reconstruct
-    from .sampling import generate, save_sequence
+    from .io.sequence import save_sequence
+    from .sampling import generate
 
     truth, skel, fps, h = sequences.truth, sequences.skeleton, sequences.fps, sequences.history
     n, t_len, _ = truth.shape
@@ -212,7 +213,7 @@ def run_setting(model: Any, sequences: EvaluationSet, spec: str, *, procedures: 
         g = generate(model, truth[:, :h], truth[:, h:, -3:], t_len - h, 1, 1.0,
                      mask_h if mask_h.any() else None, seed)
         seconds = time.perf_counter() - t_start
-        save_sequence(generated_path, g["clips"], g["mask"], g["generated"], g["seed_index"], header,
+        save_sequence(generated_path, g["clips"], g["hidden"], g["generated"], g["seed_index"], header,
                       origin=sequences.origin, ground_truth=truth)
         finite = bool(np.isfinite(g["clips"]).all())
         metrics = evaluate_sequences(truth[:, h:], g["clips"], skel, fps, generated=g["generated"],
@@ -249,7 +250,7 @@ def recon_summary(rec: np.ndarray, truth: np.ndarray, mask: np.ndarray, h: int, 
     from .evaluate import evaluate_sequences
 
     hist_rec, hist_truth, hist_mask = rec[:, :h], truth[:, :h], mask[:, :h]
-    r = evaluate_sequences(hist_truth, hist_rec, skel, fps, mask=hist_mask, ground_truth=hist_truth,
+    r = evaluate_sequences(hist_truth, hist_rec, skel, fps, hidden=hist_mask, ground_truth=hist_truth,
                            task="reconstruction")
     return {
         "hidden_marker_error_cm": r["hidden_marker_error_cm"],
@@ -281,7 +282,7 @@ def reproduce(data_dir: str | Path, preset: str, out: str | Path, steps: int | N
     from .figures import report_figures
     from .masks import parse_mask
     from .metrics.errors import dataset_nll
-    from .sampling import load_sequence
+    from .io.sequence import load_sequence
 
     t0 = time.time()
     data_dir, out = Path(data_dir), Path(out)
@@ -301,7 +302,7 @@ def reproduce(data_dir: str | Path, preset: str, out: str | Path, steps: int | N
     n, t_len, _ = truth.shape
     log_line(f"{n} test sequences of {t_len} frames ({json.dumps(seeds.report)})")
     # Rows cut from the same (clip, start) share a history: diversity is measured over them.
-    sequences = EvaluationSet(truth, seeds.origin, skel, fps, h, seed_index=seeds.clip * 100_000 + seeds.start)
+    sequences = EvaluationSet(truth, seeds.origin, skel, fps, h, seed_index=seeds.window_index)
 
     future = truth[:, h:]
     gt = _cached(cache / "ground_truth.json", lambda: summarize(evaluate_sequences(future, future, skel, fps)))

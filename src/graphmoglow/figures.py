@@ -147,7 +147,7 @@ def report_figures(out: Path, grid: GridResults, cache: Path, skeleton: Skeleton
     present, else the last) generated sequences and of its right-arm reconstruction, read
     from the cached sequence files in `cache`.
     """
-    from .sampling import load_sequence
+    from .io.sequence import load_sequence
     from .viz import render_strip
 
     fig_dir = out / "figures"
@@ -165,7 +165,7 @@ def report_figures(out: Path, grid: GridResults, cache: Path, skeleton: Skeleton
     gen = load_sequence(cache / f"{best}_none_gen.npz")
     for i in range(min(3, len(gen.clips))):
         name = f"strip_{best}_generated_{i}.png"
-        render_strip(gen.clips[i], skeleton, fig_dir / name, mask=gen.mask[i], generated=gen.generated[i],
+        render_strip(gen.clips[i], skeleton, fig_dir / name, mask=gen.hidden[i], generated=gen.generated[i],
                      title=f"{best.upper()} generated, seed {int(gen.seed_index[i])}")
         figures[f"strip_gen_{i}"] = f"figures/{name}"
     rec_path = cache / f"{best}_right_arm_rec.npz"
