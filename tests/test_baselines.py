@@ -101,8 +101,8 @@ def test_pca_k_chosen_on_validation(rng):
     mask[:, :, 2] = True
     pca = PCAFiller().fit(train, val, mask)
     assert 3 <= pca.k <= 6
-    assert pca.validation[pca.k] == min(pca.validation.values())
-    assert pca.validation[1] > 3 * pca.validation[pca.k]
+    assert pca.validation[0, pca.k] == min(pca.validation.values())
+    assert pca.validation[0, 1] > 3 * pca.validation[0, pca.k]
     with pytest.raises(GraphMoGlowError, match="validation mask"):
         PCAFiller().fit(train, val)
 
@@ -157,3 +157,170 @@ def test_bandai_gap_filling_sanity_figures(bandai_prepared):
     assert 2.5 < got["right_arm", "gaussian"] < 3.6 and 5.5 < got["left_leg", "gaussian"] < 7.5
     assert 4.8 < got["right_arm", "pca"] < 6.5 and 9.5 < got["left_leg", "pca"] < 12.5
     assert 9 < got["right_arm", "mean"] < 18 and 9 < got["left_leg", "mean"] < 18
+
+
+# --- fillers that see time: spatio-temporal Gaussian and time-delay PCA --------------------
+
+TEMPORAL = ("st_gaussian", "td_pca")
+
+
+def ar1_clips(rng: np.random.Generator, n: int, t: int, a: float) -> np.ndarray:
+    """(n, t, D) clips whose every pose coordinate is an independent stationary AR(1), coefficient a."""
+    x = np.empty((n, t, 3 * M))
+    x[:, 0] = rng.normal(size=(n, 3 * M)) / np.sqrt(1 - a * a)
+    for i in range(1, t):
+        x[:, i] = a * x[:, i - 1] + rng.normal(size=(n, 3 * M))
+    return np.concatenate([10 * x + 5, np.zeros((n, t, 3))], axis=-1)
+
+
+def moving_average_clips(rng: np.random.Generator, n: int, t: int) -> np.ndarray:
+    """(n, t, D) clips with pose_t = B0 z_t + B1 z_{t-1}, z white noise in R^2 (B0, B1 drawn once
+    per call: split one call into train and test): rank 4 per frame, 2 (2h + 2) per window."""
+    b0, b1 = rng.normal(size=(2, 3 * M, 2)) * 10
+    z = rng.normal(size=(n, t + 1, 2))
+    pose = z[:, 1:] @ b0.T + z[:, :-1] @ b1.T + 20
+    return np.concatenate([pose, rng.normal(size=(n, t, 3))], axis=-1)
+
+
+def test_st_gaussian_matches_the_ar1_conditional_mean(rng):
+    a = 0.8
+    train = ar1_clips(rng, 100, 600, a)
+    test = ar1_clips(rng, 6, 30, a)
+    mask = np.zeros((6, 30, M), bool)
+    mask[:, 10, 2] = True  # one hidden frame: E[x_t | x_t-1, x_t+1] = a / (1 + a^2) (x_t-1 + x_t+1)
+    mask[:, 20:23, 4] = True  # a 3-frame gap bridged between frames 19 and 23
+    out = make_filler("st_gaussian", half_width=3, ridge_cm2=1e-6).fit(train).fill(test, mask)
+    x = (test[..., : 3 * M] - 5) / 10
+    want_one = a / (1 + a * a) * (x[:, 9, 6:9] + x[:, 11, 6:9])
+    s = np.arange(1, 4)[:, None]  # AR(1) bridge: frame 19 + s between x_19 and x_23
+    w0 = a**s * (1 - a ** (2 * (4 - s))) / (1 - a**8)
+    w4 = a ** (4 - s) * (1 - a ** (2 * s)) / (1 - a**8)
+    want_gap = w0 * x[:, 19:20, 12:15] + w4 * x[:, 23:24, 12:15]
+    got = (out[..., : 3 * M] - 5) / 10
+    # estimated from 60k windows: within a fifth of the conditional standard deviation (0.6-0.8)
+    np.testing.assert_allclose(got[:, 10, 6:9], want_one, atol=0.12)
+    np.testing.assert_allclose(got[:, 20:23, 12:15], want_gap, atol=0.12)
+    per_frame = make_filler("gaussian").fit(train).fill(test, mask)  # independent joints: the mean pose
+    assert hidden_error(per_frame, test, mask) > 1.8 * hidden_error(out, test, mask)
+
+
+@pytest.mark.parametrize("name", TEMPORAL)
+def test_temporal_fillers_exact_where_the_window_determines_the_pose(rng, name):
+    clips = moving_average_clips(rng, 34, 60)
+    train, test = clips[:30], clips[30:, :30]
+    mask = np.zeros((4, 30, M), bool)
+    mask[:, 10:14, 1:] = True  # 5 of 6 joints hidden for 4 frames: 3 coordinates < rank 4 per frame
+    mask[:, :2, 2] = True  # at the clip start the window shrinks
+    mask[1, 27:, [0, 3]] = True  # and at its end
+    params = {"half_width": 2, "ridge_cm2": 1e-5} if name == "st_gaussian" else {"half_width": 2, "k": 12}
+    out = make_filler(name, **params).fit(train).fill(test, mask)
+    assert hidden_error(out, test, mask) < 1e-4
+    for per_frame in ("gaussian", "pca"):
+        assert hidden_error(make_filler(per_frame).fit(train).fill(test, mask), test, mask) > 1.0
+
+
+def test_st_gaussian_is_the_direct_conditional_of_the_shrunk_window(rng):
+    train, test = ar1_clips(rng, 20, 200, 0.6), ar1_clips(rng, 1, 12, 0.6)
+    mask = rng.random((1, 12, M)) < 0.4
+    filler = make_filler("st_gaussian", half_width=2, ridge_cm2=0.5).fit(train)
+    out = filler.fill(test, mask)
+    mean, cov = filler.window_stats(2)
+    p3 = 3 * M
+    for t in range(12):  # x_h = mu_h + S_ho (S_oo + r I)^-1 (x_o - mu_o) over the frames that exist
+        lo, hi = max(t - 2, 0), min(t + 2, 11)
+        e = np.zeros(5 * p3, bool)
+        e[(lo - t + 2) * p3 : (hi - t + 3) * p3] = True
+        hidden = np.repeat(mask[0, lo : hi + 1], 3, axis=-1).ravel()
+        centre = np.zeros(len(hidden), bool)
+        centre[(t - lo) * p3 : (t - lo + 1) * p3] = np.repeat(mask[0, t], 3)
+        mu, s = mean[e], cov[np.ix_(e, e)]
+        o = ~hidden
+        x_o = test[0, lo : hi + 1, :p3].ravel()[o]
+        want = mu[centre] + s[np.ix_(centre, o)] @ np.linalg.solve(s[np.ix_(o, o)] + 0.5 * np.eye(o.sum()), x_o - mu[o])
+        np.testing.assert_allclose(out[0, t, :p3][np.repeat(mask[0, t], 3)], want, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", TEMPORAL)
+def test_temporal_fillers_any_mask_pattern(rng, name):
+    train = moving_average_clips(rng, 10, 50)
+    filler = make_filler(name, half_width=3).fit(train)
+    for n, t in ((3, 15), (2, 1), (1, 4)):  # clips shorter than the window too
+        clips = train[:n, 20 : 20 + t]
+        for mask in (rng.random((n, t, M)) < 0.5, np.ones((n, t, M), bool), np.zeros((n, t, M), bool)):
+            out = filler.fill(clips, mask)
+            assert out.shape == clips.shape and np.isfinite(out).all()
+            keep = np.concatenate([np.repeat(~mask, 3, axis=-1), np.ones((n, t, 3), bool)], axis=-1)
+            assert np.array_equal(out[keep], clips[keep])
+        # grouping by pattern never mixes sequences: the batch equals one sequence at a time
+        mask = rng.random((n, t, M)) < 0.5
+        one_by_one = np.concatenate([filler.fill(clips[i : i + 1], mask[i : i + 1]) for i in range(n)])
+        np.testing.assert_allclose(filler.fill(clips, mask), one_by_one, rtol=1e-12, atol=1e-10)
+
+
+def test_temporal_parameters_chosen_on_validation(rng):
+    a = 0.9
+    train, val = ar1_clips(rng, 20, 200, a), ar1_clips(rng, 8, 40, a)
+    mask = np.zeros((8, 40, M), bool)
+    mask[:, 15:19, :3] = True
+    st = make_filler("st_gaussian", half_widths=[0, 1, 3], ridges_cm2=[1e-3, 1e3]).fit(train, val, mask)
+    assert set(st.validation) == {(h, r) for h in (0, 1, 3) for r in (1e-3, 1e3)}
+    assert (st.half_width, st.ridge_cm2) == min(st.validation, key=st.validation.get)
+    assert st.half_width > 0 and st.validation[0, 1e-3] > 1.5 * st.validation[st.half_width, st.ridge_cm2]
+    clips = moving_average_clips(rng, 28, 40)
+    mask = np.zeros((8, 40, M), bool)
+    mask[:, 15:19, 1:] = True
+    td = make_filler("td_pca", half_widths=[0, 2], ks=[1, 12, 30]).fit(clips[:20], clips[20:], mask)
+    assert set(td.validation) == {(0, 1), (0, 12), (0, 18), (2, 1), (2, 12), (2, 30)}  # k <= window size
+    assert (td.half_width, td.k) == min(td.validation, key=td.validation.get) == (2, 12)  # the true rank
+    with pytest.raises(GraphMoGlowError, match="validation mask"):
+        make_filler("td_pca").fit(train, val)
+
+
+def test_temporal_bad_input(rng):
+    train = moving_average_clips(rng, 2, 20)
+    clips = moving_average_clips(rng, 1, 10)
+    mask = np.zeros((1, 10, M), bool)
+    mask[0, 3, 1] = True
+    for name in TEMPORAL:
+        with pytest.raises(GraphMoGlowError, match="fitted"):
+            make_filler(name, half_width=1).fill(clips, mask)
+        filler = make_filler(name, half_width=1).fit(train)
+        with pytest.raises(GraphMoGlowError, match="mask has shape"):
+            filler.fill(clips, mask[:, :5])
+        bad = clips.copy()
+        bad[0, 4, 3] = np.nan  # observed
+        with pytest.raises(GraphMoGlowError, match="NaN"):
+            filler.fill(bad, mask)
+        with pytest.raises(GraphMoGlowError, match="at least two windows"):
+            make_filler(name, half_width=12).fit(train).fill(clips, mask)  # 25-frame windows, 20-frame clips
+        with pytest.raises(GraphMoGlowError, match="half-widths"):
+            make_filler(name, half_width=-1)
+        with pytest.raises(GraphMoGlowError, match="NaN"):
+            make_filler(name).fit(np.full((2, 5, D), np.nan))
+    with pytest.raises(GraphMoGlowError, match="ridges"):
+        make_filler("st_gaussian", ridge_cm2=0.0)
+    with pytest.raises(GraphMoGlowError, match="components"):
+        make_filler("td_pca", k=0)
+    with pytest.raises(GraphMoGlowError, match="training data must be"):
+        make_filler("st_gaussian").fit([np.zeros((5, D)), np.zeros((5, D + 3))])
+
+
+def test_bandai_st_gaussian_beats_per_frame_gaussian(bandai_prepared):
+    """Validation split, right arm hidden in the first 10 frames of every window (the paper's protocol)."""
+    from graphmoglow.data import load_prepared
+    from graphmoglow.masks import parse_mask
+
+    data = load_prepared(bandai_prepared)
+    val = data.windows("val").astype(np.float64)
+    mask = parse_mask("right_arm", data.skeleton).build(len(val), val.shape[1], data.skeleton.n_joints,
+                                                          default_span=(0, 10))
+    train = data.clips("train")
+    st = make_filler("st_gaussian", half_width=2, ridge_cm2=1e-3).fit(train).fill(val, mask)
+    per_frame = make_filler("gaussian").fit(train).fill(val, mask)
+    e_st, e_pf = (hidden_error_of(x, val, mask) for x in (st, per_frame))
+    assert 1.5 < e_st < 0.85 * e_pf < 4.0, (e_st, e_pf)
+
+
+def hidden_error_of(filled: np.ndarray, truth: np.ndarray, mask: np.ndarray) -> float:
+    d = np.linalg.norm((filled - truth)[..., :-3].reshape(*mask.shape, 3), axis=-1)
+    return float(d[mask].mean())

@@ -18,30 +18,55 @@ as they are), in cm.
   value*.  A joint hidden in every frame of a sequence gets the training mean pose if the
   filler was fitted, else an error.
 * ``pca``: gap filling from inter-marker correlations after Gloersen & Federolf (2016): the
-  principal components of the training poses; for each frame, the coefficients of the first k
-  components are fitted by least squares to the observed coordinates (minus the mean) and the
-  hidden coordinates are read off the reconstruction.  k is chosen on validation data (lowest
-  hidden-marker error over a grid) when given, else the smallest k explaining 99.9 % of the
-  training variance.  (Their method also normalises and iterates on the gappy recording
-  itself; fitting on separate clean training poses is the variant the issue asks for.)
-* ``gaussian``: the conditional Gaussian, i.e. the best linear predictor from the training mean
-  and covariance: ``x_h = mu_h + S_ho S_oo^-1 (x_o - mu_o)``, with a small ridge (1e-6 of the
-  mean variance) because some root-local coordinates are (near) constant.
+  first k principal components of the training poses are fitted by least squares to a frame's
+  observed coordinates and the hidden ones read off the reconstruction; k is chosen on
+  validation data, else the smallest k explaining 99.9 % of the training variance.  (Their
+  method also normalises and iterates on the gappy recording itself; fitting on separate clean
+  training poses is the variant the issue asks for.)
+* ``gaussian``: the conditional Gaussian (best linear predictor from the training mean and
+  covariance): ``x_h = mu_h + S_ho (S_oo + r I)^-1 (x_o - mu_o)``, r = 1e-6 of the mean
+  variance because some root-local coordinates are (near) constant.
 
-The per-frame methods group frames by their pattern of hidden joints, so the cost is one small
-solve per distinct pattern, not per frame.
+The methods that see time use a *window*, frames t-h..t+h (h = ``half_width``), and its
+*stacked vector*, the (2h+1)·3M pose coordinates of those frames (frame offset major), whose
+mean and covariance come from every training frame whose window lies inside its sequence.
+Near a sequence end the window shrinks to the frames that exist (the marginal of the same
+model).  ``pca`` and ``gaussian`` are their h = 0 cases.
+
+* ``st_gaussian``: spatio-temporal conditional Gaussian: frame t's hidden coordinates are the
+  conditional mean given every observed coordinate of its window, the formula above with r =
+  ``ridge_cm2`` (cm^2).  Computed from the precision ``P = (S + r I)^-1`` of the window as
+  ``x_u = mu_u - P_uu^-1 P_uo (x_o - mu_o)`` over the unobserved set u: the same numbers, with
+  a solve the size of the hidden entries rather than the observed ones.
+* ``td_pca``: ``pca`` on time-delay embedded frames (the stacked vectors): k components fitted
+  to the window's observed coordinates, frame t's hidden ones read off.  This closed form is
+  the fixed point of Gloersen & Federolf's iteration (fill, project, refill) for one window.
+
+Parameters left as None are chosen on validation data (lowest hidden-marker error over a grid,
+`graphmoglow.metrics.errors.hidden_marker_error`) when ``fit`` gets it, else take each class's
+default.  Frames are grouped by their window pattern (observed / hidden / outside the sequence
+for every (offset, joint)), so the cost is one small solve per distinct pattern, not per frame.
 """
 
 from __future__ import annotations
 
-from typing import Iterable
+from typing import Iterable, Sequence
 
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 from scipy.interpolate import CubicSpline
 
 from .errors import GraphMoGlowError
+from .metrics.errors import hidden_marker_error
 
-BASELINES = ("mean", "linear", "cubic", "pca", "gaussian")
+BASELINES = ("mean", "linear", "cubic", "pca", "gaussian", "st_gaussian", "td_pca")
+
+#: Grids searched on validation data when a parameter is left as None.
+HALF_WIDTHS = (0, 1, 2, 3, 4)
+RIDGES_CM2 = (1e-4, 1e-3, 1e-2, 1e-1, 1.0, 10.0)
+TD_PCA_KS = (5, 10, 15, 20, 30, 40, 60, 80, 120)
+PCA_KS = (1, 2, 3, 4, 5, 6, 8, 10, 12, 15, 20, 25, 30, 40, 50, 60, 80)
+Training = np.ndarray | Sequence[np.ndarray]
 
 
 def _check(clips: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
@@ -63,17 +88,50 @@ def _check(clips: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray,
     return clips, mask, m
 
 
-def _training_poses(train: np.ndarray) -> np.ndarray:
-    """(..., D) training features -> (F, 3M) float64 poses, checked."""
-    train = np.asarray(train, dtype=np.float64)
-    if train.ndim < 2 or (train.shape[-1] - 3) % 3:
-        raise GraphMoGlowError(f"training data must be (..., 3M + 3), got shape {train.shape}")
-    poses = train.reshape(-1, train.shape[-1])[:, :-3]
-    if not np.isfinite(poses).all():
+def _training_sequences(train: Training) -> list[np.ndarray]:
+    """(T, D) or (..., T, D) training features, or a list of (T_i, D) clips -> [(T_i, D)] float64, checked."""
+    if isinstance(train, (list, tuple)):
+        seqs = [np.asarray(c, dtype=np.float64) for c in train]
+    else:
+        arr = np.asarray(train, dtype=np.float64)
+        seqs = [arr] if arr.ndim == 2 else list(arr.reshape(-1, *arr.shape[-2:])) if arr.ndim > 2 else []
+    widths = {c.shape[-1] if c.ndim == 2 else -1 for c in seqs}
+    if len(widths) != 1 or min(widths) < 6 or (min(widths) - 3) % 3:
+        raise GraphMoGlowError("training data must be (..., T, 3M + 3) features or a list of (T_i, 3M + 3) clips")
+    if not all(np.isfinite(c).all() for c in seqs):
         raise GraphMoGlowError("training data hold NaN or infinite values")
-    if len(poses) < 2:
+    if sum(len(c) for c in seqs) < 2:
         raise GraphMoGlowError("training data need at least two frames")
-    return poses
+    return seqs
+
+
+def _window_stats(poses: list[np.ndarray], half_width: int) -> tuple[np.ndarray, np.ndarray]:
+    """Mean (L·3M,) and covariance (L·3M, L·3M) of the stacked poses of windows of L = 2h+1 frames.
+
+    `poses` are (T_i, 3M) sequences; every frame whose window lies inside its sequence counts.
+    """
+    n_win = 2 * half_width + 1
+    shift = np.concatenate(poses).mean(axis=0)  # centre first: well-conditioned sums
+    total, outer, count = 0.0, 0.0, 0
+    for p in poses:
+        if len(p) >= n_win:  # (T-L+1, 3M, L) -> rows [x_{t-h}, ..., x_{t+h}]
+            x = sliding_window_view(p - shift, n_win, axis=0).transpose(0, 2, 1).reshape(len(p) - n_win + 1, -1)
+            total, outer, count = total + x.sum(axis=0), outer + x.T @ x, count + len(x)
+    if count < 2:
+        raise GraphMoGlowError(f"training data need at least two windows of {n_win} frames (half-width {half_width})")
+    mean = total / count
+    return np.tile(shift, n_win) + mean, (outer - count * np.outer(mean, mean)) / (count - 1)
+
+
+def _hidden_error(filler: "Filler", val: np.ndarray, val_mask: np.ndarray | None) -> float:
+    """Mean hidden-marker error (cm) of `filler` on validation clips (N, T, D) under `val_mask`."""
+    if val_mask is None:
+        raise GraphMoGlowError(f"choosing the {filler.name} parameters on validation data needs a validation mask")
+    val = np.asarray(val, dtype=np.float64)
+    error = hidden_marker_error(filler.fill(val, val_mask), val, val_mask)["mean_cm"]
+    if error is None:
+        raise GraphMoGlowError("the validation mask hides nothing")
+    return error
 
 
 class Filler:
@@ -87,9 +145,9 @@ class Filler:
     def __init__(self) -> None:
         self.mean_pose: np.ndarray | None = None
 
-    def fit(self, train: np.ndarray, val: np.ndarray | None = None, val_mask: np.ndarray | None = None) -> "Filler":
-        """Learn from training features (..., D); `val`/`val_mask` tune a parameter where there is one."""
-        self.mean_pose = _training_poses(train).mean(axis=0)
+    def fit(self, train: Training, val: np.ndarray | None = None, val_mask: np.ndarray | None = None) -> "Filler":
+        """Learn from training features (..., T, D) or clips [(T_i, D)]; `val`, `val_mask` tune parameters."""
+        self.mean_pose = np.concatenate(_training_sequences(train))[:, :-3].mean(axis=0)
         return self
 
     def fill(self, clips: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -169,103 +227,209 @@ class InterpolationFiller(Filler):
                 out[n, gaps[gaps > obs[-1]], 3 * j : 3 * j + 3] = values[-1]
 
 
-class _PatternFiller(Filler):
-    """Per-frame fillers: frames grouped by hidden-joint pattern, one linear map per pattern."""
+_OUTSIDE = 2  # window-pattern code of a frame beyond the sequence (0 = observed, 1 = hidden)
 
-    def _predict(self, x_obs: np.ndarray, obs: np.ndarray) -> np.ndarray:
-        """Hidden coordinates (F, n_hidden) from observed ones (F, n_obs); `obs` a (3M,) bool."""
+
+class _WindowFiller(Filler):
+    """Fillers over windows t-h..t+h (grouped by pattern); subclasses give `_window_predict`, `_grid`."""
+
+    def __init__(self, half_width: int | None, half_widths: Iterable[int] | None) -> None:
+        super().__init__()
+        grid = [half_width] if half_width is not None else sorted(set(int(h) for h in (half_widths or HALF_WIDTHS)))
+        if not grid or min(grid) < 0:
+            raise GraphMoGlowError(f"window half-widths must be >= 0 frames, got {grid}")
+        self.half_widths = grid
+        self.half_width = 2 if half_width is None else int(half_width)
+        self.validation: dict[tuple, float] = {}
+        self._poses: list[np.ndarray] | None = None
+        self._cache: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}  # what the training poses give
+
+    def fit(self, train: Training, val: np.ndarray | None = None, val_mask: np.ndarray | None = None) -> "Filler":
+        """Keep the training poses (window statistics follow per half-width on demand); `val`,
+        `val_mask` (N, T, D), (N, T, M) choose the parameters left as None (`choose`)."""
+        self._poses = [c[:, :-3] for c in _training_sequences(train)]
+        self.mean_pose = np.concatenate(self._poses).mean(axis=0)
+        self._cache = {}
+        if val is not None:
+            self.choose(val, val_mask)
+        return self
+
+    def window_stats(self, half_width: int) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and covariance of the stacked training poses for windows of 2 * half_width + 1 frames."""
+        if self._poses is None:
+            raise GraphMoGlowError(f"the {self.name} baseline must be fitted on training data first")
+        if ("stats", half_width) not in self._cache:
+            self._cache["stats", half_width] = _window_stats(self._poses, half_width)
+        return self._cache["stats", half_width]
+
+    def _grid(self) -> list[dict]:
+        """Parameter settings `choose` tries (attribute name -> value)."""
+        raise NotImplementedError
+
+    def choose(self, val: np.ndarray, val_mask: np.ndarray | None) -> dict[tuple, float]:
+        """Set the parameters with the lowest hidden-marker error on `val` under `val_mask`;
+        returns {parameter values: error (cm)} (also kept as `validation`)."""
+        grid, self.validation = self._grid(), {}
+        for params in grid:
+            for name, value in params.items():
+                setattr(self, name, value)
+            self.validation[tuple(params.values())] = _hidden_error(self, val, val_mask)
+        for name, value in zip(grid[0], min(self.validation, key=self.validation.get)):
+            setattr(self, name, value)
+        return self.validation
+
+    def _window_predict(self, x_obs: np.ndarray, obs: np.ndarray, target: np.ndarray, exists: np.ndarray) -> np.ndarray:
+        """Frame t's hidden coordinates (F, n_target) from the observed window coordinates
+        (F, n_obs); `obs`, `target` (L·3M,) bool over the stacked vector, `exists` (L,) frames."""
         raise NotImplementedError
 
     def _fill_pose(self, out: np.ndarray, mask: np.ndarray, m: int) -> None:
-        mean = self._require_fit()
-        if mean.shape[0] != 3 * m:
-            raise GraphMoGlowError(f"fitted on {mean.shape[0] // 3} joints, clips have {m}")
-        flat = out.reshape(-1, out.shape[-1])  # a view: out is C-contiguous
-        cols = np.arange(3 * m)
-        fmask = mask.reshape(-1, m)
-        rows = np.flatnonzero(fmask.any(axis=1))
-        patterns, inverse = np.unique(fmask[rows], axis=0, return_inverse=True)
-        for p, pattern in enumerate(patterns):
-            sel = rows[inverse.ravel() == p]
-            obs = np.repeat(~pattern, 3)
-            flat[np.ix_(sel, cols[~obs])] = self._predict(flat[np.ix_(sel, cols[obs])], obs)
+        if self._require_fit().shape[0] != 3 * m:
+            raise GraphMoGlowError(f"fitted on {self.mean_pose.shape[0] // 3} joints, clips have {m}")
+        h, p3, (n, t) = self.half_width, 3 * m, out.shape[:2]
+        code = np.full((n, t + 2 * h, m), _OUTSIDE, dtype=np.int8)
+        code[:, h : h + t] = mask
+        values = np.zeros((n, t + 2 * h, p3))
+        values[:, h : h + t] = out[..., :p3]  # a copy: predictions never read filled-in values
+        seq, frame = np.nonzero(mask.any(axis=-1))
+        offsets = np.arange(2 * h + 1)
+        keys = code[seq[:, None], frame[:, None] + offsets].reshape(len(seq), -1)
+        patterns, inverse = np.unique(keys, axis=0, return_inverse=True)
+        groups = np.split(np.argsort(inverse.ravel(), kind="stable"), np.cumsum(np.bincount(inverse.ravel()))[:-1])
+        for pattern, rows in zip(patterns.reshape(len(patterns), -1, m), groups):
+            s, f = seq[rows], frame[rows]
+            obs = np.repeat(pattern.ravel() == 0, 3)
+            cols = np.flatnonzero(np.repeat(pattern[h] == 1, 3))
+            target = np.zeros_like(obs)
+            target[h * p3 + cols] = True
+            x = values[s[:, None], f[:, None] + offsets].reshape(len(rows), -1)[:, obs]
+            out[s[:, None], f[:, None], cols] = self._window_predict(x, obs, target, pattern[:, 0] != _OUTSIDE)
 
 
-class ConditionalGaussianFiller(_PatternFiller):
-    """Best linear predictor of the hidden coordinates from the training mean and covariance.
+class SpatioTemporalGaussianFiller(_WindowFiller):
+    """Conditional mean of frame t's hidden coordinates given the observed ones of frames t-h..t+h.
 
     Arguments:
-        ridge: added to the covariance's diagonal, as a fraction of the mean variance.
+        half_width: h, frames on each side of t; None = choose on validation (default 2).
+        ridge_cm2: added to the observed covariance's diagonal (cm^2, > 0); None = choose on
+            validation (default 1e-3).
+        half_widths, ridges_cm2: the grids searched on validation data.
+
+    Example: ``make_filler("st_gaussian", half_width=2, ridge_cm2=1e-3).fit(train_clips).fill(x, mask)``.
+    """
+
+    name = "st_gaussian"
+
+    def __init__(self, half_width: int | None = None, ridge_cm2: float | None = None,
+                 half_widths: Iterable[int] | None = None, ridges_cm2: Iterable[float] | None = None) -> None:
+        super().__init__(half_width, half_widths)
+        grid = [ridge_cm2] if ridge_cm2 is not None else sorted(set(float(r) for r in (ridges_cm2 or RIDGES_CM2)))
+        if not grid or min(grid) <= 0:
+            raise GraphMoGlowError(f"ridges must be > 0 cm^2, got {grid}")
+        self.ridges_cm2 = grid
+        self.ridge_cm2 = 1e-3 if ridge_cm2 is None else float(ridge_cm2)
+
+    def _grid(self) -> list[dict]:
+        return [{"half_width": h, "ridge_cm2": r} for h in self.half_widths for r in self.ridges_cm2]
+
+    def _window_model(self, exists: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and precision (S + r I)^-1 of the stacked vector over the frames that exist."""
+        key = ("precision", self.half_width, self.ridge_cm2, exists.tobytes())
+        if key not in self._cache:
+            if len(self._cache) > 40:  # bounded memory; an entry is rebuilt in milliseconds
+                self._cache = {k: v for k, v in self._cache.items() if k[0] != "precision"}
+            mean, cov = self.window_stats(self.half_width)
+            e = np.repeat(exists, len(mean) // len(exists))
+            prec = np.linalg.inv(cov[np.ix_(e, e)] + self.ridge_cm2 * np.eye(int(e.sum())))
+            self._cache[key] = (mean[e], (prec + prec.T) / 2)
+        return self._cache[key]
+
+    def _window_predict(self, x_obs: np.ndarray, obs: np.ndarray, target: np.ndarray, exists: np.ndarray) -> np.ndarray:
+        mean, prec = self._window_model(exists)
+        e = np.repeat(exists, len(obs) // len(exists))
+        o, t = obs[e], target[e]
+        u = ~o
+        z = np.linalg.solve(prec[np.ix_(u, u)], prec[np.ix_(u, o)] @ (x_obs - mean[o]).T)  # (n_u, F)
+        return mean[t] - z[t[u]].T
+
+
+class TimeDelayPCAFiller(_WindowFiller):
+    """Least-squares fit of the first k principal components of windows t-h..t+h to what is observed.
+
+    Arguments:
+        half_width: h; None = choose on validation (default 2).
+        k: number of components; None = choose on validation (default: the smallest k that
+            explains 99.9 % of the training variance of the stacked vectors).
+        half_widths, ks: the grids searched on validation data.
+    """
+
+    name = "td_pca"
+
+    def __init__(self, half_width: int | None = None, k: int | None = None,
+                 half_widths: Iterable[int] | None = None, ks: Iterable[int] | None = None) -> None:
+        super().__init__(half_width, half_widths)
+        grid = [k] if k is not None else sorted(set(int(v) for v in (ks or TD_PCA_KS)))
+        if not grid or min(grid) < 1:
+            raise GraphMoGlowError(f"numbers of components must be >= 1, got {grid}")
+        self.ks, self.k = grid, k
+
+    def _grid(self) -> list[dict]:
+        dim = len(self._require_fit())  # no more components than stacked coordinates
+        return [{"half_width": h, "k": k} for h in self.half_widths for k in sorted({min(k, (2 * h + 1) * dim) for k in self.ks})]
+
+    def _basis(self) -> tuple[np.ndarray, np.ndarray]:
+        """Principal directions (L·3M, L·3M), by decreasing variance, and the explained fractions."""
+        key = ("basis", self.half_width)
+        if key not in self._cache:
+            evals, evecs = np.linalg.eigh(self.window_stats(self.half_width)[1])
+            evals = np.clip(evals[::-1], 0.0, None)
+            self._cache[key] = (evecs[:, ::-1], np.cumsum(evals) / evals.sum())
+        return self._cache[key]
+
+    def _window_predict(self, x_obs: np.ndarray, obs: np.ndarray, target: np.ndarray, exists: np.ndarray) -> np.ndarray:
+        mean = self.window_stats(self.half_width)[0]
+        basis, explained = self._basis()
+        k = self.k if self.k is not None else int(np.searchsorted(explained, 0.999) + 1)
+        v = basis[:, : min(k, int(obs.sum()))]  # no more components than equations
+        coef = np.linalg.lstsq(v[obs].T @ v[obs], v[obs].T @ (x_obs - mean[obs]).T, rcond=None)[0]
+        return mean[target] + (v[target] @ coef).T
+
+
+class ConditionalGaussianFiller(SpatioTemporalGaussianFiller):
+    """The per-frame conditional Gaussian: `st_gaussian` with half-width 0 and a relative ridge.
+
+    Arguments:
+        ridge: added to the observed covariance's diagonal, as a fraction of the mean training
+            variance (> 0; fixed, nothing is chosen on validation).
     """
 
     name = "gaussian"
 
     def __init__(self, ridge: float = 1e-6) -> None:
-        super().__init__()
+        super().__init__(half_width=0, ridge_cm2=1.0)
+        if ridge <= 0:
+            raise GraphMoGlowError(f"the ridge must be > 0, got {ridge}")
         self.ridge = ridge
-        self.cov: np.ndarray | None = None
 
-    def fit(self, train: np.ndarray, val: np.ndarray | None = None, val_mask: np.ndarray | None = None) -> "Filler":
-        poses = _training_poses(train)
-        self.mean_pose = poses.mean(axis=0)
-        cov = np.cov(poses, rowvar=False)
-        self.cov = cov + self.ridge * np.trace(cov) / cov.shape[0] * np.eye(cov.shape[0])
+    def fit(self, train: Training, val: np.ndarray | None = None, val_mask: np.ndarray | None = None) -> "Filler":
+        super().fit(train)
+        self.ridge_cm2 = self.ridge * float(np.trace(self.window_stats(0)[1])) / len(self.mean_pose)
+        self.ridges_cm2 = [self.ridge_cm2]
         return self
 
-    def _predict(self, x_obs: np.ndarray, obs: np.ndarray) -> np.ndarray:
-        s_oo = self.cov[np.ix_(obs, obs)]
-        s_ho = self.cov[np.ix_(~obs, obs)]
-        coef = np.linalg.solve(s_oo, (x_obs - self.mean_pose[obs]).T)  # (n_obs, F)
-        return self.mean_pose[~obs] + (s_ho @ coef).T
 
-
-class PCAFiller(_PatternFiller):
-    """Least-squares fit of the first k principal components to the observed coordinates.
+class PCAFiller(TimeDelayPCAFiller):
+    """Per-frame PCA: `td_pca` with half-width 0.
 
     Arguments:
         k: number of components; None = choose on validation (or by explained variance).
-        ks: the grid searched on validation data.
+        ks: the grid searched on validation data (capped at 3M).
     """
 
     name = "pca"
 
     def __init__(self, k: int | None = None, ks: Iterable[int] | None = None) -> None:
-        super().__init__()
-        self.k = k
-        self.ks = None if ks is None else sorted(set(int(v) for v in ks))
-        self.components: np.ndarray | None = None
-        self.validation: dict[int, float] = {}
-
-    def fit(self, train: np.ndarray, val: np.ndarray | None = None, val_mask: np.ndarray | None = None) -> "Filler":
-        poses = _training_poses(train)
-        self.mean_pose = poses.mean(axis=0)
-        _, s, vt = np.linalg.svd(poses - self.mean_pose, full_matrices=False)
-        self.components = vt.T  # (3M, r), columns by decreasing variance
-        if self.k is not None:
-            return self
-        if val is None:
-            explained = np.cumsum(s**2) / np.sum(s**2)
-            self.k = int(np.searchsorted(explained, 0.999) + 1)
-            return self
-        if val_mask is None:
-            raise GraphMoGlowError("choosing k on validation data needs a validation mask")
-        val = np.asarray(val, dtype=np.float64)
-        val_mask = np.asarray(val_mask, dtype=bool)
-        r = self.components.shape[1]
-        grid = self.ks or sorted({1, 2, 3, 4, 5, 6, 8, 10, 12, 15, 20, 25, 30, 40, 50, r} & set(range(1, r + 1)))
-        truth = val[..., :-3].reshape(*val.shape[:2], -1, 3)
-        for k in grid:
-            self.k = k
-            pred = self.fill(val, val_mask)[..., :-3].reshape(truth.shape)
-            self.validation[k] = float(np.linalg.norm(pred - truth, axis=-1)[val_mask].mean())
-        self.k = min(self.validation, key=self.validation.get)
-        return self
-
-    def _predict(self, x_obs: np.ndarray, obs: np.ndarray) -> np.ndarray:
-        k = min(self.k, int(obs.sum()))  # no more components than equations
-        v = self.components[:, :k]
-        coef, *_ = np.linalg.lstsq(v[obs], (x_obs - self.mean_pose[obs]).T, rcond=None)
-        return self.mean_pose[~obs] + (v[~obs] @ coef).T
+        super().__init__(half_width=0, k=k, ks=ks or PCA_KS)
 
 
 def make_filler(name: str, **kwargs) -> Filler:
@@ -278,4 +442,8 @@ def make_filler(name: str, **kwargs) -> Filler:
         return PCAFiller(**kwargs)
     if name == "gaussian":
         return ConditionalGaussianFiller(**kwargs)
+    if name == "st_gaussian":
+        return SpatioTemporalGaussianFiller(**kwargs)
+    if name == "td_pca":
+        return TimeDelayPCAFiller(**kwargs)
     raise GraphMoGlowError(f"unknown baseline {name!r}; choose from {', '.join(BASELINES)}")
