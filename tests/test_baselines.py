@@ -266,6 +266,8 @@ def test_temporal_parameters_chosen_on_validation(rng):
     assert set(st.validation) == {(h, r) for h in (0, 1, 3) for r in (1e-3, 1e3)}
     assert (st.half_width, st.ridge_cm2) == min(st.validation, key=st.validation.get)
     assert st.half_width > 0 and st.validation[0, 1e-3] > 1.5 * st.validation[st.half_width, st.ridge_cm2]
+    scored = st.validation[st.half_width, st.ridge_cm2]  # scored on the frames around the gap: the same
+    assert scored == pytest.approx(hidden_error(st.fill(val, mask), val, mask), rel=1e-12)
     clips = moving_average_clips(rng, 28, 40)
     mask = np.zeros((8, 40, M), bool)
     mask[:, 15:19, 1:] = True

@@ -1,51 +1,44 @@
 """Non-learned baselines for filling hidden markers (numpy/scipy only).
 
-The reconstruction tables compare the flows against these; `graphmoglow.evaluate` and the
-report run them on the same masks.  Every filler has the same interface::
+The reconstruction tables compare the flows with these (`graphmoglow.report`, same masks)::
 
-    filler = make_filler("gaussian").fit(train_frames)        # (..., D) training poses
-    filled = filler.fill(clips, mask)                        # (N, T, D), mask (N, T, M) True = hidden
+    filler = make_filler("st_gaussian").fit(train, val, val_mask)  # (..., T, D) or [(T_i, D)] clips
+    filled = filler.fill(clips, mask)               # (N, T, D), mask (N, T, M) True = hidden
 
-Only the pose channels of hidden (frame, joint) entries change; every observed value (and every
-control channel) comes back bit-identical.  Hidden entries of the input may hold anything,
-NaN included: they are never read.  Everything works in the root-local frame (the pose channels
-as they are), in cm.
+Only hidden pose entries change; observed values and controls come back bit-identical.  Hidden
+entries may hold anything, NaN included: they are never read.  All in the root frame, cm.
 
 * ``mean``: the training mean pose (the floor any method must beat).
-* ``linear`` / ``cubic``: interpolation over time, per sequence, joint and coordinate, between
-  the frames where that joint is observed (``cubic``: scipy's not-a-knot cubic spline).  Gaps at
-  the ends of a sequence have observations on one side only: we *hold the nearest observed
-  value*.  A joint hidden in every frame of a sequence gets the training mean pose if the
-  filler was fitted, else an error.
-* ``pca``: gap filling from inter-marker correlations after Gloersen & Federolf (2016): the
-  first k principal components of the training poses are fitted by least squares to a frame's
-  observed coordinates and the hidden ones read off the reconstruction; k is chosen on
-  validation data, else the smallest k explaining 99.9 % of the training variance.  (Their
-  method also normalises and iterates on the gappy recording itself; fitting on separate clean
-  training poses is the variant the issue asks for.)
+* ``linear`` / ``cubic``: interpolation over time of each joint coordinate between the frames
+  where that joint is observed (``cubic``: scipy's not-a-knot spline); at the ends of a sequence
+  we *hold the nearest observed value*; a joint hidden in every frame gets the training mean
+  pose if the filler was fitted, else an error.
+* ``pca``: gap filling from inter-marker correlations (Gloersen & Federolf 2016): k principal
+  components of the training poses fitted by least squares to a frame's observed coordinates,
+  the hidden ones read off (default k: 99.9 % of the variance).  Their method also normalises
+  and iterates on the gappy recording itself; we fit on separate clean training poses.
 * ``gaussian``: the conditional Gaussian (best linear predictor from the training mean and
   covariance): ``x_h = mu_h + S_ho (S_oo + r I)^-1 (x_o - mu_o)``, r = 1e-6 of the mean
   variance because some root-local coordinates are (near) constant.
 
-The methods that see time use a *window*, frames t-h..t+h (h = ``half_width``), and its
-*stacked vector*, the (2h+1)·3M pose coordinates of those frames (frame offset major), whose
-mean and covariance come from every training frame whose window lies inside its sequence.
-Near a sequence end the window shrinks to the frames that exist (the marginal of the same
-model).  ``pca`` and ``gaussian`` are their h = 0 cases.
+The methods that see time use a *window*, frames t-h..t+h (h = ``half_width``): the mean and
+covariance of its *stacked vector* ((2h+1)·3M coordinates, frame offset major) come from every
+training frame whose window lies inside its sequence; near a sequence end the window shrinks
+to the frames that exist (the marginal).  ``pca`` and ``gaussian`` are their h = 0 cases.
 
 * ``st_gaussian``: spatio-temporal conditional Gaussian: frame t's hidden coordinates are the
   conditional mean given every observed coordinate of its window, the formula above with r =
-  ``ridge_cm2`` (cm^2).  Computed from the precision ``P = (S + r I)^-1`` of the window as
-  ``x_u = mu_u - P_uu^-1 P_uo (x_o - mu_o)`` over the unobserved set u: the same numbers, with
-  a solve the size of the hidden entries rather than the observed ones.
+  ``ridge_cm2`` (cm^2), computed from the precision ``P = (S + r I)^-1`` as ``x_u = mu_u -
+  P_uu^-1 P_uo (x_o - mu_o)`` over the unobserved set u (the same numbers; the solve has the
+  size of the hidden entries; below r ~ 1e-6 cm^2 it loses digits).
 * ``td_pca``: ``pca`` on time-delay embedded frames (the stacked vectors): k components fitted
   to the window's observed coordinates, frame t's hidden ones read off.  This closed form is
   the fixed point of Gloersen & Federolf's iteration (fill, project, refill) for one window.
 
-Parameters left as None are chosen on validation data (lowest hidden-marker error over a grid,
-`graphmoglow.metrics.errors.hidden_marker_error`) when ``fit`` gets it, else take each class's
-default.  Frames are grouped by their window pattern (observed / hidden / outside the sequence
-for every (offset, joint)), so the cost is one small solve per distinct pattern, not per frame.
+Parameters left None are chosen on validation data when ``fit`` gets it (lowest hidden-marker
+error, `metrics.errors.hidden_marker_error`, over a grid), else take the class default.  Frames
+are grouped by window pattern (observed / hidden / outside per offset and joint): one small
+solve per distinct pattern, not per frame.
 """
 
 from __future__ import annotations
@@ -54,6 +47,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
+import scipy.linalg
 from scipy.interpolate import CubicSpline
 
 from .errors import GraphMoGlowError
@@ -62,15 +56,15 @@ from .metrics.errors import hidden_marker_error
 BASELINES = ("mean", "linear", "cubic", "pca", "gaussian", "st_gaussian", "td_pca")
 
 #: Grids searched on validation data when a parameter is left as None.
-HALF_WIDTHS = (0, 1, 2, 3, 4)
+HALF_WIDTHS = (0, 1, 2, 4, 8)
 RIDGES_CM2 = (1e-4, 1e-3, 1e-2, 1e-1, 1.0, 10.0)
-TD_PCA_KS = (5, 10, 15, 20, 30, 40, 60, 80, 120)
+TD_PCA_KS = (5, 10, 20, 40, 80, 120)
 PCA_KS = (1, 2, 3, 4, 5, 6, 8, 10, 12, 15, 20, 25, 30, 40, 50, 60, 80)
 Training = np.ndarray | Sequence[np.ndarray]
 
 
 def _check(clips: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
-    """Validate (N, T, D) clips against an (N, T, M) hidden mask; returns float64 copies and M."""
+    """Validate (N, T, D) clips against an (N, T, M) hidden mask; returns both as arrays, and M."""
     clips = np.asarray(clips)
     mask = np.asarray(mask)
     if clips.ndim != 3:
@@ -123,22 +117,23 @@ def _window_stats(poses: list[np.ndarray], half_width: int) -> tuple[np.ndarray,
     return np.tile(shift, n_win) + mean, (outer - count * np.outer(mean, mean)) / (count - 1)
 
 
-def _hidden_error(filler: "Filler", val: np.ndarray, val_mask: np.ndarray | None) -> float:
-    """Mean hidden-marker error (cm) of `filler` on validation clips (N, T, D) under `val_mask`."""
+def _hidden_error(filler: "Filler", val: np.ndarray, val_mask: np.ndarray | None, margin: int) -> float:
+    """Mean hidden-marker error (cm) of `filler` on validation clips (N, T, D) under `val_mask`, on
+    frames first hidden - `margin` .. last + `margin` (the same for a filler seeing `margin` frames)."""
     if val_mask is None:
         raise GraphMoGlowError(f"choosing the {filler.name} parameters on validation data needs a validation mask")
-    val = np.asarray(val, dtype=np.float64)
-    error = hidden_marker_error(filler.fill(val, val_mask), val, val_mask)["mean_cm"]
-    if error is None:
+    val, val_mask, _ = _check(np.asarray(val, dtype=np.float64), val_mask)
+    frames = np.flatnonzero(val_mask.any(axis=(0, 2)))
+    if not len(frames):
         raise GraphMoGlowError("the validation mask hides nothing")
-    return error
+    crop = slice(max(frames[0] - margin, 0), frames[-1] + margin + 1)
+    val, val_mask = val[:, crop], val_mask[:, crop]
+    return hidden_marker_error(filler.fill(val, val_mask), val, val_mask)["mean_cm"]
 
 
 class Filler:
-    """Base class: `fit` on training features, then `fill` hidden markers.
-
-    Subclasses set `name` (one of `BASELINES`) and implement `_fill_pose`.
-    """
+    """Base class: `fit` on training features, then `fill` hidden markers; subclasses set `name`
+    (one of `BASELINES`) and implement `_fill_pose`."""
 
     name = "base"
 
@@ -165,7 +160,7 @@ class Filler:
         """Write the hidden pose entries of `out` (N, T, D), in place."""
         raise NotImplementedError
 
-    def _require_fit(self) -> np.ndarray:
+    def _require_fit(self) -> np.ndarray:  # the training mean pose (3M,)
         if self.mean_pose is None:
             raise GraphMoGlowError(f"the {self.name} baseline must be fitted on training data first")
         return self.mean_pose
@@ -208,10 +203,8 @@ class InterpolationFiller(Filler):
             gaps = np.flatnonzero(hidden)
             if obs.size == 0:
                 if self.mean_pose is None:
-                    raise GraphMoGlowError(
-                        f"sequence {n}: joint {j} is hidden in every frame; interpolation needs "
-                        "observations (fit the filler on training data to fall back to the mean pose)"
-                    )
+                    raise GraphMoGlowError(f"sequence {n}: joint {j} is hidden in every frame; interpolation needs "
+                                           "observations (fit the filler on training data to fall back to the mean pose)")
                 out[n, gaps, 3 * j : 3 * j + 3] = self.mean_pose[3 * j : 3 * j + 3]
                 continue
             values = out[n, obs, 3 * j : 3 * j + 3]  # (n_obs, 3), a copy
@@ -239,14 +232,13 @@ class _WindowFiller(Filler):
         if not grid or min(grid) < 0:
             raise GraphMoGlowError(f"window half-widths must be >= 0 frames, got {grid}")
         self.half_widths = grid
-        self.half_width = 2 if half_width is None else int(half_width)
+        self.half_width = 4 if half_width is None else int(half_width)
         self.validation: dict[tuple, float] = {}
-        self._poses: list[np.ndarray] | None = None
-        self._cache: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}  # what the training poses give
+        self._poses: list[np.ndarray] | None = None  # training poses; _cache: what they give
+        self._cache: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 
     def fit(self, train: Training, val: np.ndarray | None = None, val_mask: np.ndarray | None = None) -> "Filler":
-        """Keep the training poses (window statistics follow per half-width on demand); `val`,
-        `val_mask` (N, T, D), (N, T, M) choose the parameters left as None (`choose`)."""
+        """Keep the training poses; `val` (N, T, D), `val_mask` (N, T, M) choose parameters left None."""
         self._poses = [c[:, :-3] for c in _training_sequences(train)]
         self.mean_pose = np.concatenate(self._poses).mean(axis=0)
         self._cache = {}
@@ -262,8 +254,7 @@ class _WindowFiller(Filler):
             self._cache["stats", half_width] = _window_stats(self._poses, half_width)
         return self._cache["stats", half_width]
 
-    def _grid(self) -> list[dict]:
-        """Parameter settings `choose` tries (attribute name -> value)."""
+    def _grid(self) -> list[dict]:  # the parameter settings `choose` tries, {attribute: value}
         raise NotImplementedError
 
     def choose(self, val: np.ndarray, val_mask: np.ndarray | None) -> dict[tuple, float]:
@@ -273,14 +264,14 @@ class _WindowFiller(Filler):
         for params in grid:
             for name, value in params.items():
                 setattr(self, name, value)
-            self.validation[tuple(params.values())] = _hidden_error(self, val, val_mask)
+            self.validation[tuple(params.values())] = _hidden_error(self, val, val_mask, self.half_width)
         for name, value in zip(grid[0], min(self.validation, key=self.validation.get)):
             setattr(self, name, value)
         return self.validation
 
     def _window_predict(self, x_obs: np.ndarray, obs: np.ndarray, target: np.ndarray, exists: np.ndarray) -> np.ndarray:
-        """Frame t's hidden coordinates (F, n_target) from the observed window coordinates
-        (F, n_obs); `obs`, `target` (L·3M,) bool over the stacked vector, `exists` (L,) frames."""
+        """Frame t's hidden coordinates (F, n_target) from the observed ones of the window (F, n_obs);
+        `obs`, `target`: (L·3M,) bool over the stacked vector; `exists`: (L,) frames in the sequence."""
         raise NotImplementedError
 
     def _fill_pose(self, out: np.ndarray, mask: np.ndarray, m: int) -> None:
@@ -293,11 +284,14 @@ class _WindowFiller(Filler):
         values[:, h : h + t] = out[..., :p3]  # a copy: predictions never read filled-in values
         seq, frame = np.nonzero(mask.any(axis=-1))
         offsets = np.arange(2 * h + 1)
-        keys = code[seq[:, None], frame[:, None] + offsets].reshape(len(seq), -1)
-        patterns, inverse = np.unique(keys, axis=0, return_inverse=True)
-        groups = np.split(np.argsort(inverse.ravel(), kind="stable"), np.cumsum(np.bincount(inverse.ravel()))[:-1])
-        for pattern, rows in zip(patterns.reshape(len(patterns), -1, m), groups):
+        # group by window pattern: one byte column per 8 joints and frame, + "outside" (lexsort is fast)
+        packed = np.concatenate([np.packbits(code == 1, axis=-1), code[..., :1]], axis=-1)
+        keys = packed[seq[:, None], frame[:, None] + offsets].reshape(len(seq), -1)
+        order = np.lexsort(keys.T)
+        starts = np.flatnonzero(np.r_[True, (keys[order][1:] != keys[order][:-1]).any(axis=1)])
+        for rows in np.split(order, starts[1:]):
             s, f = seq[rows], frame[rows]
+            pattern = code[s[0], f[0] + offsets]  # (L, M)
             obs = np.repeat(pattern.ravel() == 0, 3)
             cols = np.flatnonzero(np.repeat(pattern[h] == 1, 3))
             target = np.zeros_like(obs)
@@ -310,12 +304,9 @@ class SpatioTemporalGaussianFiller(_WindowFiller):
     """Conditional mean of frame t's hidden coordinates given the observed ones of frames t-h..t+h.
 
     Arguments:
-        half_width: h, frames on each side of t; None = choose on validation (default 2).
-        ridge_cm2: added to the observed covariance's diagonal (cm^2, > 0); None = choose on
-            validation (default 1e-3).
+        half_width: h, frames on each side of t; None = choose on validation (default 4).
+        ridge_cm2: added to the observed covariance's diagonal (cm^2, > 0); None = choose (1e-3).
         half_widths, ridges_cm2: the grids searched on validation data.
-
-    Example: ``make_filler("st_gaussian", half_width=2, ridge_cm2=1e-3).fit(train_clips).fill(x, mask)``.
     """
 
     name = "st_gaussian"
@@ -348,8 +339,11 @@ class SpatioTemporalGaussianFiller(_WindowFiller):
         mean, prec = self._window_model(exists)
         e = np.repeat(exists, len(obs) // len(exists))
         o, t = obs[e], target[e]
-        u = ~o
-        z = np.linalg.solve(prec[np.ix_(u, u)], prec[np.ix_(u, o)] @ (x_obs - mean[o]).T)  # (n_u, F)
+        u = np.flatnonzero(~o)
+        x = np.zeros((len(x_obs), len(o)))
+        x[:, o] = x_obs - mean[o]
+        rows = prec[u]  # P_u. ; P_uo (x_o - mu_o) = P_u. x as x is 0 where unobserved
+        z = np.linalg.solve(rows[:, u], rows @ x.T)  # (n_u, F)
         return mean[t] - z[t[u]].T
 
 
@@ -357,9 +351,9 @@ class TimeDelayPCAFiller(_WindowFiller):
     """Least-squares fit of the first k principal components of windows t-h..t+h to what is observed.
 
     Arguments:
-        half_width: h; None = choose on validation (default 2).
-        k: number of components; None = choose on validation (default: the smallest k that
-            explains 99.9 % of the training variance of the stacked vectors).
+        half_width: h; None = choose on validation (default 4).
+        k: number of components; None = choose on validation (default: the smallest k
+            explaining 99.9 % of the training variance of the stacked vectors).
         half_widths, ks: the grids searched on validation data.
     """
 
@@ -383,7 +377,7 @@ class TimeDelayPCAFiller(_WindowFiller):
         if key not in self._cache:
             evals, evecs = np.linalg.eigh(self.window_stats(self.half_width)[1])
             evals = np.clip(evals[::-1], 0.0, None)
-            self._cache[key] = (evecs[:, ::-1], np.cumsum(evals) / evals.sum())
+            self._cache[key] = (np.asfortranarray(evecs[:, ::-1]), np.cumsum(evals) / evals.sum())
         return self._cache[key]
 
     def _window_predict(self, x_obs: np.ndarray, obs: np.ndarray, target: np.ndarray, exists: np.ndarray) -> np.ndarray:
@@ -391,7 +385,20 @@ class TimeDelayPCAFiller(_WindowFiller):
         basis, explained = self._basis()
         k = self.k if self.k is not None else int(np.searchsorted(explained, 0.999) + 1)
         v = basis[:, : min(k, int(obs.sum()))]  # no more components than equations
-        coef = np.linalg.lstsq(v[obs].T @ v[obs], v[obs].T @ (x_obs - mean[obs]).T, rcond=None)[0]
+        if v.shape[1] == 0:
+            return np.broadcast_to(mean[target], (len(x_obs), int(target.sum())))
+        x = np.zeros((len(x_obs), len(obs)))
+        x[:, obs] = x_obs - mean[obs]
+        gram = np.eye(v.shape[1]) - v[~obs].T @ v[~obs]  # = v_o^T v_o: v has orthonormal columns
+        try:  # gram's eigenvalues lie in [0, 1]; near 0, components are barely observed
+            chol = scipy.linalg.cho_factor(gram, check_finite=False)
+            well_posed = np.diag(chol[0]).min() ** 2 > 1e-10
+        except np.linalg.LinAlgError:
+            well_posed = False
+        if well_posed:
+            coef = scipy.linalg.cho_solve(chol, (x @ v).T, check_finite=False)
+        else:  # the minimum-norm fit
+            coef = np.linalg.lstsq(v[obs], x[:, obs].T, rcond=1e-5)[0]
         return mean[target] + (v[target] @ coef).T
 
 
@@ -434,16 +441,10 @@ class PCAFiller(TimeDelayPCAFiller):
 
 def make_filler(name: str, **kwargs) -> Filler:
     """A baseline by name (`BASELINES`); keyword arguments go to its constructor."""
-    if name == "mean":
-        return MeanPoseFiller()
     if name in ("linear", "cubic"):
         return InterpolationFiller(name)
-    if name == "pca":
-        return PCAFiller(**kwargs)
-    if name == "gaussian":
-        return ConditionalGaussianFiller(**kwargs)
-    if name == "st_gaussian":
-        return SpatioTemporalGaussianFiller(**kwargs)
-    if name == "td_pca":
-        return TimeDelayPCAFiller(**kwargs)
-    raise GraphMoGlowError(f"unknown baseline {name!r}; choose from {', '.join(BASELINES)}")
+    classes = {"mean": MeanPoseFiller, "pca": PCAFiller, "gaussian": ConditionalGaussianFiller,
+               "st_gaussian": SpatioTemporalGaussianFiller, "td_pca": TimeDelayPCAFiller}
+    if name not in classes:
+        raise GraphMoGlowError(f"unknown baseline {name!r}; choose from {', '.join(BASELINES)}")
+    return classes[name](**kwargs)
