@@ -93,14 +93,16 @@ def choose_on_validation(data, args) -> dict:
         st_grid, td_grid = st.choose(val, mask), td.choose(val, mask)
         errors["st_gaussian"] = st_grid[st.half_width, st.ridge_cm2]
         errors["td_pca"] = td_grid[td.half_width, td.k]
-        at_h = [e for (h, _), e in st_grid.items() if h == st.half_width]
+        at_h = {r: e for (h, r), e in st_grid.items() if h == st.half_width}
+        small = [e for r, e in at_h.items() if r <= 1e-2]
         results[name] = {
             "mask": spec, "frames": list(frames), "hidden_entries": int(mask.sum()),
             "chosen": {"pca": {"k": int(pca.k)},
                        "st_gaussian": {"half_width": int(st.half_width), "ridge_cm2": float(st.ridge_cm2)},
                        "td_pca": {"half_width": int(td.half_width), "k": int(td.k)}},
             "validation_cm": {b: errors[b] for b in COLUMNS},
-            "ridge_spread_cm": max(at_h) - min(at_h),
+            "ridge_spread_cm": max(at_h.values()) - min(at_h.values()),
+            "ridge_spread_small_cm": max(small) - min(small) if small else None,  # ridges <= 1e-2 cm^2
             "grids_cm": {"pca": {str(k): e for (_, k), e in pca.validation.items()},
                          "st_gaussian": [[h, r, e] for (h, r), e in st_grid.items()],
                          "td_pca": [[h, k, e] for (h, k), e in td_grid.items()]},
@@ -123,7 +125,7 @@ def report_test(data, args, body: dict) -> dict:
         if r["frames"][1] > test.shape[1]:
             raise GraphMoGlowError(f"{name}: frames {r['frames']} do not fit the {test.shape[1]}-frame test windows")
         mask = build_mask(data, r["mask"], tuple(r["frames"]), len(test), test.shape[1], args.seed + 2)
-        c = r["chosen"]
+        c = r["chosen"]  # set as `choose` does, keeping the fitted window statistics
         st.half_width, st.ridge_cm2 = c["st_gaussian"]["half_width"], c["st_gaussian"]["ridge_cm2"]
         td.half_width, td.k = c["td_pca"]["half_width"], c["td_pca"]["k"]
         pca = make_filler("pca", k=c["pca"]["k"]).fit(train)
@@ -135,16 +137,22 @@ def report_test(data, args, body: dict) -> dict:
     return body
 
 
+def _f(x: float | None) -> str:
+    return "-" if x is None else f"{x:.2f}"
+
+
 def table(body: dict, key: str) -> str:
     """Markdown table of `key` ("validation_cm" or "test_cm") errors, with the choices."""
-    head = ("| setting | " + " | ".join(COLUMNS) + " | st_gaussian h, ridge | td_pca h, k | pca k | ridge spread |")
+    head = ("| setting | " + " | ".join(COLUMNS) + " | st_gaussian h, ridge | td_pca h, k | pca k |"
+            " ridge spread, all / <= 1e-2 (val) |")
     lines = [head, "|" + "---|" * (len(COLUMNS) + 5)]
     for name, r in body["settings"].items():
         spec, extent = name.split("/")
         c = r["chosen"]
         lines.append(f"| {SHORT.get(spec, spec)} {extent} | " + " | ".join(f"{r[key][b]:.2f}" for b in COLUMNS)
                      + f" | {c['st_gaussian']['half_width']}, {c['st_gaussian']['ridge_cm2']:g} | "
-                     f"{c['td_pca']['half_width']}, {c['td_pca']['k']} | {c['pca']['k']} | {r['ridge_spread_cm']:.2f} |")
+                     f"{c['td_pca']['half_width']}, {c['td_pca']['k']} | {c['pca']['k']} | {r['ridge_spread_cm']:.2f} / "
+                     f"{_f(r['ridge_spread_small_cm'])} |")
     return "\n".join(lines)
 
 

@@ -316,7 +316,7 @@ def test_bandai_st_gaussian_beats_per_frame_gaussian(bandai_prepared):
     val = data.windows("val").astype(np.float64)
     mask = parse_mask("right_arm", data.skeleton).build(len(val), val.shape[1], data.skeleton.n_joints,
                                                           default_span=(0, 10))
-    train = data.clips("train")
+    train = data.clips("train")[::2]  # half the clips: enough for 315 x 315 statistics, and faster
     st = make_filler("st_gaussian", half_width=2, ridge_cm2=1e-3).fit(train).fill(val, mask)
     per_frame = make_filler("gaussian").fit(train).fill(val, mask)
     e_st, e_pf = (hidden_error_of(x, val, mask) for x in (st, per_frame))
