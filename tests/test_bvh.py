@@ -9,7 +9,6 @@ from conftest import BANDAI, needs_shared
 from graphmoglow.errors import InputFileError
 from graphmoglow.io.bvh import (
     CMU_UNIT_CM,
-    BvhMotion,
     format_bvh,
     guess_scale_to_cm,
     parse_bvh,

@@ -4,7 +4,6 @@ checkpoint validation, NaN stop, configuration overrides.  Data: a random-walk f
 from __future__ import annotations
 
 import csv
-import json
 import os
 import signal
 import subprocess

@@ -1,6 +1,6 @@
 """Prepared data sets: lazy windows, clip-level splits, normalisation statistics, loading.
 
-`graphmoglow.prepare` writes a prepared folder (layout in docs/CONTRACTS.md) with the
+`graphmoglow.prepare` writes a prepared folder (layout in docs/FORMATS.md) with the
 helpers here; training, evaluation and reconstruction read it back through
 `load_prepared`.  Windows are never materialised all at once for training: a
 `WindowIndex` maps window i to (clip, start frame) and `WindowDataset` slices the clip's
@@ -184,7 +184,7 @@ def augmented_stats(windows: np.ndarray, skeleton: Skeleton) -> tuple[np.ndarray
 
 @dataclass
 class SplitArrays:
-    """One split as stored in ``DIR/<split>.npz`` (see docs/CONTRACTS.md).
+    """One split as stored in ``DIR/<split>.npz`` (see docs/FORMATS.md).
 
     Arguments:
         clips: (N, W, D) float32 windows.

@@ -2,7 +2,7 @@
 
 Where it sits: built from `flows` (invertible layers) and `nets` (conditioning networks);
 used by `train`, `sampling`, `reconstruct` and `evaluate` through the API in
-docs/CONTRACTS.md (`build_model`, `log_prob`, `log_prob_step`, `sample_step`,
+docs/FORMATS.md (`build_model`, `log_prob`, `log_prob_step`, `sample_step`,
 `initial_state`, `history`).
 
 Data and likelihood.  Inputs and outputs are raw features in cm, MoGlow's layout (see
