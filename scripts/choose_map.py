@@ -49,7 +49,8 @@ def main() -> int:
     ap.add_argument("--every", type=int, default=3, help="use every k-th window of the split")
     ap.add_argument("--kinds", default="paper,gap0.5,gap1", help="paper and/or gapS (S seconds)")
     ap.add_argument("--settings", default=",".join(SETTINGS))
-    ap.add_argument("--start", default="gaussian", help="baseline filler the optimisation starts from")
+    ap.add_argument("--start", default="st_gaussian:half_width=8,ridge_cm2=1e-4",
+                    help="baseline filler the optimisation starts from, NAME[:key=value,...]")
     ap.add_argument("--lr", default="0.1,0.3", help="Adam step sizes (cm)")
     ap.add_argument("--directions", default="both")
     ap.add_argument("--anchor", type=float, default=0.0)
@@ -66,7 +67,9 @@ def main() -> int:
     clips = data.windows(args.split)[:: args.every].astype(np.float32)
     n, t_len, _ = clips.shape
     m = skel.n_joints
-    start_filler = make_filler(args.start).fit(data.windows("train"))
+    name, _, opts = args.start.partition(":")
+    kwargs = {k: json.loads(v) for k, v in (o.split("=") for o in opts.split(",") if o)}
+    start_filler = make_filler(name, **kwargs).fit(data.clips("train"))
     budgets = tuple(int(b) for b in args.budgets.split(","))
     rows = []
     for kind in args.kinds.split(","):

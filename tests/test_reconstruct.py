@@ -19,7 +19,7 @@ def _masked(data, spec, h, gaps=None, seed=0):
     return parse_mask(spec, sk.BANDAI21, gaps).build(n, t, 21, seed=seed, default_span=(0, h))
 
 
-@pytest.mark.parametrize("procedure", ["fill", "paper"])
+@pytest.mark.parametrize("procedure", ["fill", "paper", "map"])
 @pytest.mark.parametrize("kind", ["mg", "stmg"])
 def test_only_missing_values_change(procedure, kind):
     model, data = tiny_model(kind)
@@ -204,3 +204,32 @@ def test_reconstruct_job_defaults_and_python_call(tmp_path):
     for name in ("clips", "hidden", "generated", "seed_index", "origin", "ground_truth"):
         assert np.array_equal(getattr(py, name), getattr(cli, name)), name
     assert py.header["settings"]["samples"] == 8 and py.header["hidden_marker_error_cm"] > 0
+
+
+def test_reconstruct_command_map_from_a_baseline_with_foot_lock_and_bvh(tmp_path, capsys):
+    # Files in, files out: --procedure map started from the spatio-temporal Gaussian fitted on a
+    # prepared folder's training split, the feet locked afterwards, the filled take also as BVH.
+    from gen_fixtures import write_checkpoint, write_prepared
+
+    from graphmoglow.cli import main
+    from graphmoglow.io.bvh import read_bvh
+    from graphmoglow.io.sequence import load_sequence, save_sequence
+
+    model, data = tiny_model("mg")
+    ckpt = tmp_path / "m.pt"
+    write_checkpoint(ckpt, model)
+    flat = data.reshape(-1, data.shape[-1])
+    write_prepared(tmp_path / "prep", {"train": list(data), "test": list(data[:2])}, flat.mean(0), flat.std(0) + 1e-3)
+    src = tmp_path / "take.npz"
+    save_sequence(src, data[:2], np.zeros(data[:2].shape[:2] + (21,), bool), np.zeros(data[:2].shape[:2], bool),
+                  np.arange(2), {"skeleton": sk.BANDAI21.to_dict(), "fps": 20.0})
+    out, bvh = tmp_path / "filled.npz", tmp_path / "filled.bvh"
+    args = ["reconstruct", "--checkpoint", str(ckpt), "--input", str(src), "--mask", "right_arm",
+            "--procedure", "map", "--map-start", "st_gaussian:half_width=1,ridge_cm2=1e-3", "--map-steps", "3"]
+    assert main(args + ["--out", str(out)]) == 2  # a baseline start needs --data
+    assert "--data" in capsys.readouterr().err
+    assert main(args + ["--data", str(tmp_path / "prep"), "--foot-lock", "--bvh", str(bvh), "--out", str(out)]) == 0
+    seq = load_sequence(out)
+    assert seq.header["settings"]["procedure"] == "map" and "foot_lock" in seq.header
+    assert np.isfinite(seq.clips).all() and np.array_equal(seq.clips[..., 63:], data[:2, :, 63:])
+    assert read_bvh(bvh).n_frames == data.shape[1]

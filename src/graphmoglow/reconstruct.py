@@ -8,7 +8,7 @@ engine (arrays in, arrays out, on the model's device and in its dtype); `reconst
 hides markers, fills them and writes a sequence file.  Missing markers are ``hidden``
 (N, T, M) bool arrays, True = missing.
 
-Two procedures (``--procedure``):
+Three procedures (``--procedure``):
 
 * ``paper`` -- the paper's: the model sees the masked first H frames (the past), *generates*
   every later frame from them under the input's controls, then the generated sequence and
@@ -24,6 +24,10 @@ Two procedures (``--procedure``):
   frame (``log_prob_step``), so later frames are conditioned on what is really there.  A
   reverse pass does the same on the reversed sequence and fills what is left: the holes in the
   first H frames, which nothing precedes.
+* ``map`` -- the missing entries that maximise the flow's exact log-likelihood of the whole
+  take (forward and time-reversed), every observed entry fixed (`graphmoglow.impute`),
+  started from a cheap fill: the ``fill`` procedure, or a baseline fitted on a prepared
+  folder's training split (``--map-start st_gaussian --data DIR``).
 
 Improvement over one sample (``--samples N --combine best|mean``): N candidate poses per
 frame; ``best`` keeps the candidate whose *observed* markers of the same frame agree best
@@ -47,11 +51,12 @@ import numpy as np
 
 from .errors import GraphMoGlowError, InputFileError
 from .features import n_joints_of, reverse
+from .impute import DIRECTIONS, MapConfig, baseline_start
 from .io.sequence import FALLBACK_FPS, load_sequence, save_sequence, sequence_header
 from .sampling import placement, to_numpy
 from .skeleton import Skeleton
 
-PROCEDURES = ("fill", "paper")
+PROCEDURES = ("fill", "paper", "map")
 COMBINE = ("best", "mean")
 
 
@@ -162,6 +167,8 @@ def reconstruct(
     samples: int = 8,
     combine: str = "mean",
     seed: int = 0,
+    start: np.ndarray | None = None,
+    map_config: Any = None,
 ) -> np.ndarray:
     """Fill the hidden markers of clips (N, T, D) cm; hidden (N, T, M) True = missing.
 
@@ -173,6 +180,8 @@ def reconstruct(
         samples: candidate poses per frame (1 = a single sample).
         combine: with ``samples > 1``, ``mean`` of the candidates or the ``best`` one.
         seed: seeds the latent draws; the same seed gives the same output.
+        start: ``map`` only: (N, T, D) the fill to start from (default: the ``fill`` procedure).
+        map_config: ``map`` only: an `impute.MapConfig` (default settings if None).
 
     Returns a copy of `clips` (float32, float64 for a float64 model) in which only the hidden
     pose entries are replaced (observed values and controls are bit-identical).
@@ -199,6 +208,17 @@ def reconstruct(
     if unmasked_nan.any() or np.isnan(clips[..., 3 * m :]).any():
         raise GraphMoGlowError("NaN values outside the mask (or in the controls); mark them missing")
 
+    if procedure == "map":
+        from .impute import map_impute
+
+        if start is None:
+            start = reconstruct(model, clips, hidden, "fill", samples, combine, seed)
+        observed = clips.copy()
+        _poses(observed)[hidden] = 0.0  # never read: the hidden entries come from `start`
+        filled, _ = map_impute(model, observed, hidden, np.asarray(start, dtype=np_dtype), map_config)
+        out = clips.copy()
+        _poses(out)[hidden] = _poses(filled)[hidden]
+        return out
     work = clips.copy()
     pose = _poses(work)
     pose[hidden] = 0.0  # what the model is shown (and what mask_fill replaces)
@@ -276,6 +296,13 @@ class ReconstructConfig:
         combine: ``mean`` or ``best`` of the candidates.
         seed: random seed of the latents and random masks.
         device: ``auto``, ``cpu``, ``cuda`` or ``cuda:N`` (`graphmoglow.train.pick_device`).
+        map_start: ``map``: ``fill`` or a baseline NAME[:key=value,...] (`baselines.BASELINES`)
+            fitted on the training split of `data`.
+        data: prepared folder whose training split fits a baseline start.
+        map_steps, map_lr, map_directions, map_anchor, map_bone: `impute.MapConfig` fields.
+        foot_lock: pin the feet during detected contacts afterwards (`graphmoglow.footlock`;
+            observed markers of the legs may then move: the header says how far).
+        bvh: also write the filled take (its first sequence) as BVH here.
     """
 
     checkpoint: str
@@ -289,6 +316,15 @@ class ReconstructConfig:
     combine: str = "mean"
     seed: int = 0
     device: str = "cpu"
+    map_start: str = "fill"
+    data: str | None = None
+    map_steps: int = MapConfig.steps
+    map_lr: float = MapConfig.lr
+    map_directions: str = MapConfig.directions
+    map_anchor: float = MapConfig.anchor
+    map_bone: float = MapConfig.bone
+    foot_lock: bool = False
+    bvh: str | None = None
 
 
 def reconstruct_file(cfg: ReconstructConfig) -> Path:
@@ -326,18 +362,34 @@ def reconstruct_file(cfg: ReconstructConfig) -> Path:
     if not hidden.any():
         raise GraphMoGlowError(f"{cfg.input}: nothing is missing; give --mask or --missing-from-input")
     t0 = time.perf_counter()
-    out = reconstruct(model, clips, hidden, cfg.procedure, cfg.samples, cfg.combine, cfg.seed)
+    start = None
+    if cfg.procedure == "map" and cfg.map_start != "fill":
+        start = baseline_start(cfg.map_start, cfg.data, clips, hidden)
+    map_cfg = MapConfig(steps=cfg.map_steps, lr=cfg.map_lr, directions=cfg.map_directions, anchor=cfg.map_anchor,
+                        bone=cfg.map_bone, progress=True)
+    out = reconstruct(model, clips, hidden, cfg.procedure, cfg.samples, cfg.combine, cfg.seed, start, map_cfg)
+    extra: dict = {}
+    if cfg.foot_lock:
+        from .footlock import foot_lock
+
+        out, lock = foot_lock(out, skeleton, fps, origin=origin)
+        extra["foot_lock"] = lock.summary()
     seconds = time.perf_counter() - t0
     header = sequence_header(
         "reconstruct", skeleton, fps, model=model, checkpoint=cfg.checkpoint, seed=cfg.seed, settings=asdict(cfg),
         input=str(Path(cfg.input).resolve()), seconds=round(seconds, 3),
-        input_header=in_header if len(json.dumps(in_header)) < 100_000 else {},
+        input_header=in_header if len(json.dumps(in_header)) < 100_000 else {}, **extra,
     )
     if ground_truth is not None:
         header["hidden_marker_error_cm"] = hidden_marker_error(out, ground_truth, hidden, skeleton)["mean_cm"]
     # Every input row is its own seed window.
     save_sequence(cfg.out, out, hidden, np.zeros((n, t_len), bool), np.arange(n), header,
                   origin=origin, ground_truth=ground_truth)
+    if cfg.bvh:
+        from .export import sequence_to_bvh
+        from .io.bvh import write_bvh
+
+        write_bvh(cfg.bvh, sequence_to_bvh(out[0], skeleton, fps, origin=None if origin is None else origin[0]), precision=8)
     return Path(cfg.out)
 
 
@@ -368,6 +420,19 @@ def add_reconstruct_arguments(p: argparse.ArgumentParser) -> None:
                         "matches the observed markers of the frame best")
     p.add_argument("--seed", type=int, default=d.seed, help="random seed (latents, random masks)")
     p.add_argument("--device", default=d.device, help=f"auto | cpu | cuda | cuda:N (default {d.device})")
+    p.add_argument("--map-start", default=d.map_start,
+                   help="map: start from the fill procedure (default) or a baseline NAME[:key=value,...] "
+                        "fitted on --data's training split, e.g. st_gaussian:half_width=8,ridge_cm2=1e-4")
+    p.add_argument("--data", default=d.data, help="prepared folder (its training split fits a --map-start baseline)")
+    p.add_argument("--map-steps", type=int, default=d.map_steps, help=f"map: Adam iterations (default {d.map_steps})")
+    p.add_argument("--map-lr", type=float, default=d.map_lr, help=f"map: Adam step size, cm (default {d.map_lr})")
+    p.add_argument("--map-directions", choices=DIRECTIONS, default=d.map_directions,
+                   help="map: likelihood of the take forward only, or forward + time-reversed (default)")
+    p.add_argument("--map-anchor", type=float, default=d.map_anchor, help="map: weight of |X - start|^2 (nats/cm^2)")
+    p.add_argument("--map-bone", type=float, default=d.map_bone, help="map: weight of bone-length deviations^2")
+    p.add_argument("--foot-lock", action="store_true", default=d.foot_lock,
+                   help="pin the feet during detected contacts afterwards (two-bone IK; graphmoglow.footlock)")
+    p.add_argument("--bvh", default=d.bvh, help="also write the filled take (first sequence) as BVH")
     p.add_argument("--out", required=True, help="output sequence file (.npz)")
 
 
