@@ -121,6 +121,14 @@ def test_generate_command(tmp_path, rng, capsys):
     first = seq.clips.copy()
     assert main(args) == 0
     assert np.array_equal(load_sequence(out).clips, first)  # same seed, same output
+    locked = tmp_path / "locked.npz"
+    assert main(args[: args.index("--out")] + ["--foot-lock", "--out", str(locked)]) == 0
+    lock = load_sequence(locked)
+    assert "foot_lock" in lock.header and np.array_equal(lock.clips[:, :h], first[:, :h])  # the seed untouched
+    legs = [j for j, name in enumerate(lock.header["skeleton"]["names"]) if "Leg" in name or "Foot" in name or "Toes" in name]
+    others = np.setdiff1d(np.arange(21), legs)
+    pose_a, pose_b = lock.clips[..., :63].reshape(*first.shape[:2], 21, 3), first[..., :63].reshape(*first.shape[:2], 21, 3)
+    assert np.array_equal(pose_a[:, :, others], pose_b[:, :, others])  # only the legs may move
     circ = tmp_path / "c.npz"
     assert main(["generate", "--checkpoint", str(ckpt), "--data", str(tmp_path / "prep"), "--frames", "40",
                  "--control", "circle:200", "--out", str(circ)]) == 0

@@ -260,6 +260,8 @@ class GenerateConfig:
         gaps: frames of the seed the mask covers (``--gaps`` syntax; None: all H).
         seed: random seed of the latents and random masks; same seed, same output.
         device: ``auto``, ``cpu``, ``cuda`` or ``cuda:N`` (`graphmoglow.train.pick_device`).
+        foot_lock: pin the feet of the generated frames during detected contacts
+            (`graphmoglow.footlock`; the raw model output is what the paper's tables measure).
     """
 
     checkpoint: str
@@ -276,6 +278,7 @@ class GenerateConfig:
     gaps: str | None = None
     seed: int = 0
     device: str = "cpu"
+    foot_lock: bool = False
 
     def check(self) -> None:
         """One-line errors for options that cannot work together."""
@@ -343,14 +346,21 @@ def generate_file(cfg: GenerateConfig) -> Path:
     # diversity is measured over every sample of a history.
     out = generate(model, seeds.windows[:, :h], control, cfg.frames, cfg.samples, cfg.temperature, hidden, cfg.seed,
                    seed_index=seeds.window_index)
+    extra: dict = {}
+    rep = np.repeat(np.arange(s), cfg.samples)
+    if cfg.foot_lock:
+        from .footlock import foot_lock
+
+        locked, lock = foot_lock(out["clips"], skeleton, fps, origin=seeds.origin[rep])
+        locked[:, :h] = out["clips"][:, :h]  # the seed is real motion: only generated frames change
+        out["clips"], extra["foot_lock"] = locked, lock.summary()
     seconds = time.perf_counter() - t0
     header = sequence_header(
         "generate", skeleton, fps, model=model, checkpoint=cfg.checkpoint, seed=cfg.seed, settings=asdict(cfg),
         source=source, seeds=seeds.report, seed_clips=seeds.names, seed_starts=seeds.start.tolist(),
         seconds=round(seconds, 3),
-        non_finite_sequences=int((~np.isfinite(out["clips"])).any(axis=(1, 2)).sum()),
+        non_finite_sequences=int((~np.isfinite(out["clips"])).any(axis=(1, 2)).sum()), **extra,
     )
-    rep = np.repeat(np.arange(s), cfg.samples)
     save_sequence(cfg.out, out["clips"], out["hidden"], out["generated"], out["seed_index"], header,
                   origin=seeds.origin[rep], ground_truth=ground_truth)
     return Path(cfg.out)
@@ -390,6 +400,8 @@ def add_generate_arguments(p: argparse.ArgumentParser) -> None:
                         "(default: all seed frames)")
     p.add_argument("--seed", type=int, default=d.seed, help="random seed (latents, random masks); same seed, same output")
     p.add_argument("--device", default=d.device, help=f"auto | cpu | cuda | cuda:N (default {d.device})")
+    p.add_argument("--foot-lock", action="store_true", default=d.foot_lock,
+                   help="pin the feet of the generated frames during detected contacts (two-bone IK)")
     p.add_argument("--out", required=True, help="output sequence file (.npz)")
 
 
