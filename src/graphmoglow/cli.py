@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "generate": ("graphmoglow.sampling", "generate motion from seeds under a control path"),
     "reconstruct": ("graphmoglow.reconstruct", "fill missing markers by forward + time-reversed generation"),
     "evaluate": ("graphmoglow.evaluate", "footstep, bone-length and marker-error metrics"),
+    "nll": ("graphmoglow.evaluate", "exact negative log-likelihood of a checkpoint on a prepared split"),
     "render": ("graphmoglow.viz", "3D stick-figure GIF/MP4 and frame strips"),
     "export": ("graphmoglow.export", "write a sequence as BVH"),
     "demo": ("graphmoglow.demo", "short end-to-end run: prepare, train, generate, reconstruct, evaluate, render"),

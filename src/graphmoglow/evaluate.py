@@ -5,8 +5,9 @@ docs/FORMATS.md).  `evaluate_sequences` is the engine on arrays, which the repor
 every model, setting, baseline and for the ground truth; the job `evaluate_file`
 (`EvaluateConfig`; ``graphmoglow evaluate`` is a thin front on it) reads two sequence files and
 writes the metrics JSON; ``--plot`` draws the footstep curves with
-`graphmoglow.figures.plot_footstep_curves` (the paper's Figs. 6 and 7).  Nothing here runs a
-model (no device to choose): the test NLL is `graphmoglow.metrics.errors.dataset_nll`.
+`graphmoglow.figures.plot_footstep_curves` (the paper's Figs. 6 and 7).  `graphmoglow nll`
+(`nll_of`) is the one job here that runs a model: the exact NLL of a checkpoint on a prepared
+split (`graphmoglow.metrics.errors.dataset_nll`; every window, eval mode, no dropout).
 
 Which frames are measured:
 
@@ -312,4 +313,41 @@ def evaluate_command(args: argparse.Namespace) -> int:
         line += f", hidden-marker error {result['hidden_marker_error_cm']:.2f} cm"
     print(line)
     print(f"wrote {cfg.out}" + (f" and {cfg.plot}" if cfg.plot else ""))
+    return 0
+
+
+# --- the likelihood of a checkpoint on a split ------------------------------------------------
+
+
+def nll_of(checkpoint: str, data: str, split: str = "test", device: str = "cpu", batch_size: int = 64) -> dict:
+    """Exact NLL (nats per pose dimension, bits per frame) of every window of a prepared split
+    under a checkpoint (a path or a shipped model's name)."""
+    from .checkpoint import load_checkpoint
+    from .data import load_prepared
+    from .metrics.errors import dataset_nll
+    from .train import pick_device
+
+    model, info = load_checkpoint(checkpoint, map_location=pick_device(device))
+    prepared = load_prepared(data)
+    if prepared.skeleton.names != model.skeleton.names:
+        raise GraphMoGlowError(f"{data}: skeleton {prepared.skeleton.name} does not match the checkpoint's")
+    windows = prepared.windows(split)
+    if len(windows) == 0:
+        raise GraphMoGlowError(f"{data}: the {split} split has no windows")
+    r = dataset_nll(model, windows, batch_size)
+    return {"checkpoint": info["path"], "step": info["step"], "data": str(data), "split": split,
+            "windows": int(len(windows)), **r}
+
+
+def add_nll_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--checkpoint", required=True, help="trained model, or a shipped model's name (stmg-bandai2)")
+    p.add_argument("--data", required=True, help="prepared data folder")
+    p.add_argument("--split", default="test", choices=["train", "val", "test"])
+    p.add_argument("--device", default="cpu", help="auto | cpu | cuda | cuda:N (default cpu)")
+
+
+def nll_command(args: argparse.Namespace) -> int:
+    r = nll_of(args.checkpoint, args.data, args.split, args.device)
+    print(f"{r['split']} NLL {r['nats_per_dim']:.4f} nats/dim ({r['bits_per_frame']:.2f} bits/frame) over "
+          f"{r['windows']} windows, {r['n_frames']} frames; {r['checkpoint']} step {r['step']}")
     return 0

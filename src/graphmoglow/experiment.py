@@ -355,9 +355,12 @@ def reproduce(data_dir: str | Path, preset: str, out: str | Path, steps: int | N
             def run_baseline(b: str = b, full_mask: np.ndarray = full_mask, spec: str = spec) -> ReconstructionSummary:
                 log_line(f"baseline {b} {spec}")
                 filler = make_filler(b)
-                if b in ("pca", "gaussian"):
+                if b in ("pca", "gaussian", "st_gaussian", "td_pca"):
+                    # Parameters chosen on validation windows masked as the test ones are: the
+                    # markers hidden in the first H frames (the time-aware fillers choose their
+                    # window on this problem, not on markers hidden throughout).
                     vmask = parse_mask(spec, skel).build(len(val_windows), val_windows.shape[1], skel.n_joints,
-                                                         seed=seed + 1)
+                                                         seed=seed + 1, default_span=(0, h))
                     filler.fit(train_windows, val_windows, vmask)
                 else:
                     filler.fit(train_windows)

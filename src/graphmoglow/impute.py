@@ -58,8 +58,8 @@ class MapConfig:
         progress: a tqdm bar over batches.
     """
 
-    steps: int = 100
-    lr: float = 0.5
+    steps: int = 60
+    lr: float = 0.1
     directions: str = "both"
     anchor: float = 0.0
     bone: float = 0.0

@@ -1,0 +1,61 @@
+"""The checkpoint format: shipped-model names, weights-only export (bf16 back to float32),
+and the shipped models themselves (config, skeleton, finite generation)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from graphmoglow import checkpoint as ck
+from graphmoglow.errors import GraphMoGlowError
+from graphmoglow.sampling import generate
+
+from gen_fixtures import tiny_model, write_checkpoint
+
+SHIPPED = {"stmg-bandai2": "stmg", "mg-bandai2": "mg"}
+
+
+def test_names_resolve_to_shipped_files_and_paths_stay_paths(tmp_path, monkeypatch):
+    model, _ = tiny_model("mg")
+    write_checkpoint(tmp_path / "tiny-x.pt", model)
+    monkeypatch.setattr(ck, "SHIPPED_DIR", tmp_path)
+    assert ck.resolve_checkpoint("tiny-x") == tmp_path / "tiny-x.pt"
+    assert ck.shipped_models() == ["tiny-x"]
+    loaded, info = ck.load_checkpoint("tiny-x")
+    assert info["path"] == str(tmp_path / "tiny-x.pt")
+    assert ck.resolve_checkpoint("some/dir/run.pt") == ck.Path("some/dir/run.pt")  # a path is never looked up
+    with pytest.raises(GraphMoGlowError, match="no shipped model of that name.*tiny-x"):
+        ck.resolve_checkpoint("nonesuch")
+
+
+def test_export_weights_is_small_and_loads_back_to_float32(tmp_path):
+    model, data = tiny_model("stmg")
+    write_checkpoint(tmp_path / "full.pt", model)
+    meta = ck.export_weights(tmp_path / "full.pt", tmp_path / "ship.pt", torch.bfloat16)
+    raw = torch.load(tmp_path / "ship.pt", weights_only=True)
+    assert raw["optimizer"] is None and raw["rng"] is None and meta["weights_dtype"] == "bfloat16"
+    assert all(v.dtype == torch.bfloat16 for v in raw["model"].values() if v.is_floating_point())
+    shipped, _ = ck.load_checkpoint(tmp_path / "ship.pt")
+    assert all(p.dtype == torch.float32 for p in shipped.parameters())
+    for (k, a), b in zip(model.state_dict().items(), shipped.state_dict().values()):
+        if a.is_floating_point():  # bf16 keeps ~3 significant digits
+            assert torch.allclose(a, b, rtol=1e-2, atol=1e-2), k
+
+
+@pytest.mark.parametrize("name", sorted(SHIPPED))
+def test_shipped_model_loads_and_generates(name):
+    if name not in ck.shipped_models():
+        pytest.fail(f"shipped model {name} is missing from {ck.SHIPPED_DIR}")
+    path = ck.resolve_checkpoint(name)
+    assert path.stat().st_size <= 10 * 2**20  # <= 10 MB
+    model, info = ck.load_checkpoint(name)
+    assert model.config.model == SHIPPED[name] and model.skeleton.name == "bandai21"
+    assert info["data"]["fps"] == 20 and info["step"] > 0
+    rng = np.random.default_rng(0)
+    h = model.history
+    seeds = np.zeros((2, h, model.dim), np.float32)
+    seeds[..., : model.pose_dim] = model.mean[: model.pose_dim].numpy() + rng.normal(0, 0.1, (2, h, model.pose_dim))
+    controls = np.tile(np.array([0.0, 6.0, 0.0], np.float32), (2, 30, 1))  # walking forward, 6 cm/frame
+    out = generate(model, seeds, controls, 30, seed=1)
+    assert np.isfinite(out["clips"]).all()
