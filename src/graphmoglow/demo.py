@@ -1,7 +1,10 @@
-"""`graphmoglow demo`: the short end-to-end run (about 100 s on 2 cores), the README's main job.
+"""`graphmoglow demo`: the short end-to-end run, the README's main job.
 
-prepare a subset of the Bandai clips -> train a small STMG -> generate with the right arm
-hidden in the seed, reconstruct it and evaluate (one `experiment.run_setting` call: the same
+With the shipped model (the default where models/stmg-bandai2.pt exists; under a minute on 2
+cores): prepare the source with the default split (the shipped model's test clips stay unseen)
+-> generate with the right arm hidden in the seed, reconstruct it and evaluate.  With
+``--train`` (or no shipped model; about 100 s): prepare a subset of the clips -> train a small
+STMG -> the same.  Generation, reconstruction and evaluation are (one `experiment.run_setting` call: the same
 per-setting pipeline as `reproduce`) -> footstep plot, GIF and strips -> summary.md.  Sits on
 top of every other job; nothing calls it but the command line.
 """
@@ -25,9 +28,14 @@ DEFAULT_BANDAI = "../shared/data/bandai2_locomotion/bvh"
 DEMO_SEQUENCES, DEMO_FRAMES = 8, 50
 
 
-def demo(source: str | Path, out: str | Path, clips: int = 120, steps: int = 600, seed: int = 0) -> Path:
-    """prepare -> train -> generate (right arm hidden) -> reconstruct -> evaluate -> render;
-    returns the path of ``out/summary.md``."""
+#: The shipped model the demo uses unless told to train its own.
+DEMO_CHECKPOINT = "stmg-bandai2"
+
+
+def demo(source: str | Path, out: str | Path, clips: int = 120, steps: int = 600, seed: int = 0,
+         checkpoint: str | None = None) -> Path:
+    """prepare -> train (unless `checkpoint`: a path or a shipped name) -> generate (right arm
+    hidden) -> reconstruct -> evaluate -> render; returns the path of ``out/summary.md``."""
     import time
 
     from . import experiment
@@ -46,16 +54,23 @@ def demo(source: str | Path, out: str | Path, clips: int = 120, steps: int = 600
     files = find_sources([str(source)])
     if not files:
         raise GraphMoGlowError(f"{source}: no BVH or npz files found")
-    pick = [str(f) for f in files[:: max(1, len(files) // clips)][:clips]]
     prep = out / "prepared"
-    log(f"prepare {len(pick)} of {len(files)} clips -> {prep}")
-    prepare(PrepareConfig(sources=pick, out=str(prep), window=40, seed=seed))
-
-    log(f"train a small STMG for {steps} steps")
-    mc, tc = resolve_config("stmg", "cpu", sets=list(DEMO_SETS), steps=steps, seed=seed)
-    run = out / "run"
-    train(mc, tc, prep, run, resume=(run / "last.pt").exists(), bf16=True, progress=False)
-    model, info = load_checkpoint(run / "best.pt")
+    if checkpoint is not None:
+        pick = [str(f) for f in files]
+        log(f"prepare {len(pick)} clips (default split) -> {prep}")
+        prepare(PrepareConfig(sources=pick, out=str(prep), window=40))
+        model, info = load_checkpoint(checkpoint)
+        ckpt_path, what = Path(info["path"]), f"shipped {checkpoint} ({info['step']} steps"
+    else:
+        pick = [str(f) for f in files[:: max(1, len(files) // clips)][:clips]]
+        log(f"prepare {len(pick)} of {len(files)} clips -> {prep}")
+        prepare(PrepareConfig(sources=pick, out=str(prep), window=40, seed=seed))
+        log(f"train a small STMG for {steps} steps")
+        mc, tc = resolve_config("stmg", "cpu", sets=list(DEMO_SETS), steps=steps, seed=seed)
+        run = out / "run"
+        train(mc, tc, prep, run, resume=(run / "last.pt").exists(), bf16=True, progress=False)
+        model, info = load_checkpoint(run / "best.pt")
+        ckpt_path, what = run / "best.pt", f"STMG {steps} steps"
 
     seeds, data = experiment.test_sequences(prep, model.history, DEMO_FRAMES, DEMO_SEQUENCES)
     skel, fps = data.skeleton, data.fps
@@ -64,7 +79,7 @@ def demo(source: str | Path, out: str | Path, clips: int = 120, steps: int = 600
     log(f"generate {len(truth)} sequences x {DEMO_FRAMES} frames with the right arm hidden in the seed, "
         "reconstruct it (paper procedure), evaluate")
     result = experiment.run_setting(model, sequences, "right_arm", procedures=(experiment.PAPER,),
-                                    checkpoint=run / "best.pt", source="demo", generated_path=out / "generated.npz",
+                                    checkpoint=ckpt_path, source="demo", generated_path=out / "generated.npz",
                                     key="demo_right_arm", seed=seed)
     g, gen_metrics = result.generation, result.generation_metrics
     rec = result.reconstructed["paper"]
@@ -87,7 +102,7 @@ def demo(source: str | Path, out: str | Path, clips: int = 120, steps: int = 600
     text = "\n".join([
         "# graphmoglow demo",
         "",
-        f"{len(pick)} Bandai clips, STMG {steps} steps (best val NLL {info['best_val_nll']:.3f} nats/dim), "
+        f"{len(pick)} Bandai clips, {what}, best val NLL {info['best_val_nll']:.3f} nats/dim), "
         f"{len(truth)} sequences x {DEMO_FRAMES} frames, right arm hidden in the {model.history}-frame seed. "
         f"Wall time {wall:.0f} s.",
         "",
@@ -98,7 +113,7 @@ def demo(source: str | Path, out: str | Path, clips: int = 120, steps: int = 600
         f"bone RMSE {fmt(rec_metrics['bone_rmse_cm'], 3)} cm",
         "",
         "Files: generated.npz, reconstructed.npz, metrics.json, footsteps.png, generated.gif, "
-        "generated_strip.png, reconstructed_strip.png, run/ (checkpoints, log.csv), prepared/.",
+        "generated_strip.png, reconstructed_strip.png, prepared/" + ("." if checkpoint else ", run/ (checkpoints, log.csv)."),
         "",
     ])
     save_with(summary, lambda tmp: tmp.write_text(text))
@@ -113,10 +128,20 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--source", default=DEFAULT_BANDAI, help="BVH folder (default: the Bandai clips in ../shared)")
     p.add_argument("--out", default="demo", help="output folder (default: demo/)")
     p.add_argument("--clips", type=int, default=120, help="clips taken from the source (evenly spaced)")
-    p.add_argument("--steps", type=int, default=600, help="training steps (default 600: about 1.5 min)")
+    p.add_argument("--steps", type=int, default=600, help="with --train: steps (default 600: about 1.5 min)")
+    p.add_argument("--checkpoint", help=f"model to use (a path or a shipped name; default {DEMO_CHECKPOINT} "
+                                        "where it is shipped, else a small STMG is trained)")
+    p.add_argument("--train", action="store_true", help="train a small STMG instead of using a shipped model")
     p.add_argument("--seed", type=int, default=0)
 
 
 def demo_command(args: argparse.Namespace) -> int:
-    demo(args.source, args.out, args.clips, args.steps, args.seed)
+    from .checkpoint import shipped_models
+
+    checkpoint = args.checkpoint
+    if checkpoint is None and not args.train and DEMO_CHECKPOINT in shipped_models():
+        checkpoint = DEMO_CHECKPOINT
+    if checkpoint is not None and args.train:
+        raise GraphMoGlowError("--train and --checkpoint exclude each other")
+    demo(args.source, args.out, args.clips, args.steps, args.seed, checkpoint)
     return 0

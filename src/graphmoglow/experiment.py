@@ -28,7 +28,7 @@ import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, NamedTuple, Sequence, TypeVar
+from typing import Mapping, Any, Callable, NamedTuple, Sequence, TypeVar
 
 import numpy as np
 
@@ -74,7 +74,8 @@ def train_or_reuse(model: str, preset: str, data_dir: Path, run: Path, steps: in
             raise GraphMoGlowError(
                 f"{last}: was trained with another model config; use another REPORT_DIR or remove the run"
             )
-        if ckpt["step"] >= tc.steps and best.exists():
+        # A time-budgeted run records the length it stopped at as its `steps`.
+        if ckpt["step"] >= min(tc.steps, int(ckpt["train_config"].get("steps", tc.steps))) and best.exists():
             log_line(f"{model}: reusing {best} (step {ckpt['step']})")
             return best
         log_line(f"{model}: resuming at step {ckpt['step']} of {tc.steps}")
@@ -272,8 +273,10 @@ def changed_outside_mask(rec: np.ndarray, truth: np.ndarray, mask: np.ndarray) -
 
 def reproduce(data_dir: str | Path, preset: str, out: str | Path, steps: int | None = None,
               n_sequences: int = 150, frames: int = 100, seed: int = 0, bf16: bool = False,
-              candidates: int = 8, models: Sequence[str] = MODELS, sets: Sequence[str] = ()) -> Path:
-    """Run (or resume) the whole grid; returns the path of report.md."""
+              candidates: int = 8, models: Sequence[str] = MODELS, sets: Sequence[str] = (),
+              checkpoints: Mapping[str, str] | None = None) -> Path:
+    """Run (or resume) the whole grid; returns the path of report.md.  `checkpoints` (model ->
+    path or shipped name) evaluates those models as they are instead of training them."""
     import torch
 
     from .baselines import make_filler
@@ -290,7 +293,9 @@ def reproduce(data_dir: str | Path, preset: str, out: str | Path, steps: int | N
     cache.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(seed)
 
-    ckpts = {m: train_or_reuse(m, preset, data_dir, out / "runs" / m, steps, bf16, seed, sets) for m in models}
+    given = dict(checkpoints or {})
+    ckpts = {m: (Path(given[m]) if m in given else train_or_reuse(m, preset, data_dir, out / "runs" / m, steps, bf16,
+                                                                  seed, sets)) for m in models}
     loaded = {m: load_checkpoint(p) for m, p in ckpts.items()}
     history = {m.history for m, _ in loaded.values()}
     if len(history) != 1:
@@ -387,7 +392,9 @@ def reproduce(data_dir: str | Path, preset: str, out: str | Path, steps: int | N
 
 def add_reproduce_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", required=True, help="prepared data folder (graphmoglow prepare)")
-    p.add_argument("--preset", default="cpu", choices=["cpu", "paper", "tiny"])
+    p.add_argument("--preset", default="cpu", choices=["cpu", "long", "paper", "tiny"])
+    p.add_argument("--checkpoint", action="append", default=[], metavar="MODEL=CKPT",
+                   help="evaluate this checkpoint (a path or a shipped name) for MODEL instead of training it")
     p.add_argument("--out", required=True, help="report folder (runs/, cache/, figures/, report.md)")
     p.add_argument("--resume", action="store_true",
                    help="accepted for clarity: a rerun always reuses finished runs and cached results")
@@ -406,6 +413,9 @@ def reproduce_command(args: argparse.Namespace) -> int:
     bad = [m for m in models if m not in MODELS]
     if bad:
         raise GraphMoGlowError(f"unknown model(s) {', '.join(bad)}; choose from {', '.join(MODELS)}")
+    given = dict(c.split("=", 1) for c in args.checkpoint if "=" in c)
+    if len(given) != len(args.checkpoint) or set(given) - set(models):
+        raise GraphMoGlowError("--checkpoint expects MODEL=CKPT for one of the --models")
     reproduce(args.data, args.preset, args.out, args.steps, args.sequences, args.frames, args.seed, args.bf16,
-              args.candidates, models, args.set)
+              args.candidates, models, args.set, given)
     return 0
