@@ -56,6 +56,7 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=100)
     ap.add_argument("--temperatures", default="1.0")
     ap.add_argument("--mask-fill", action="store_true", help="also compare mask fill zero vs mean (right arm hidden)")
+    ap.add_argument("--foot-lock", action="store_true", help="also score the generated frames after the foot lock")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
 
@@ -77,6 +78,14 @@ def main() -> int:
                "frames_1_70": score(g["clips"], truth, slice(h, late), skel, fps)}
         if late < h + args.frames:
             row["frames_71_end"] = score(g["clips"], truth, slice(late, None), skel, fps)
+        if args.foot_lock:
+            from graphmoglow.footlock import foot_lock
+
+            locked, lock = foot_lock(g["clips"], skel, fps, origin=seeds.origin)
+            locked[:, :h] = g["clips"][:, :h]
+            row["foot_locked"] = score(locked, truth, slice(h, None), skel, fps)
+            moved = np.linalg.norm((locked - g["clips"])[..., :-3].reshape(*locked.shape[:2], -1, 3), axis=-1)
+            row["foot_lock_moved_cm"] = {"mean": float(moved[:, h:].mean()), "max": float(moved.max())}
         result["runs"].append(row)
         print(json.dumps(row), flush=True)
     if args.mask_fill:
@@ -86,7 +95,7 @@ def main() -> int:
             variant = build_model(cfg, model.skeleton, model.mean.double().numpy(), model.std.double().numpy())
             variant.load_state_dict(model.state_dict())
             variant.eval()
-            g = generate(variant, truth[:, :h], controls, args.frames, mask=hidden, seed=args.seed)
+            g = generate(variant, truth[:, :h], controls, args.frames, hidden=hidden, seed=args.seed)
             row = {"mask": "right_arm", "mask_fill": fill, "all": score(g["clips"], truth, slice(h, None), skel, fps)}
             result["runs"].append(row)
             print(json.dumps(row), flush=True)

@@ -137,7 +137,7 @@ def test_save_load_identical_log_prob_and_no_reinit(name):
 
 
 def test_masked_markers_are_filled_before_conditioning():
-    model, x = _model("smg", history_dropout=0.0)
+    model, x = _model("smg", history_dropout=0.0, mask_fill="zero")
     mask = torch.ones(x.shape[0], x.shape[1], SKEL.n_joints, dtype=torch.bool)
     mask[:, :H, list(SKEL.groups["right_arm"])] = False
     y = x.clone()

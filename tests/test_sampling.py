@@ -116,7 +116,7 @@ def test_generate_command(tmp_path, rng, capsys):
     assert seq.clips.shape == (4, h + 12, 66) and np.isfinite(seq.clips).all()
     assert (seq.hidden[:, :h].sum(-1) == 4).all() and not seq.hidden[:, h:].any()
     assert seq.ground_truth is not None and np.array_equal(seq.ground_truth[:, :h], seq.clips[:, :h])
-    assert seq.header["seed"] == 3 and seq.header["mask_fill"] == "zero" and seq.header["skeleton"]["name"] == "bandai21"
+    assert seq.header["seed"] == 3 and seq.header["mask_fill"] == "mean" and seq.header["skeleton"]["name"] == "bandai21"
     assert seq.header["seeds"]["clips_too_short"] == 1
     first = seq.clips.copy()
     assert main(args) == 0

@@ -143,15 +143,21 @@ def load_checkpoint(path: str | Path, map_location: Any = "cpu") -> tuple[Motion
     return model, info
 
 
-def export_weights(src: str | Path, dst: str | Path, dtype: torch.dtype = torch.bfloat16) -> dict:
+def export_weights(src: str | Path, dst: str | Path, dtype: torch.dtype = torch.bfloat16,
+                   inference: Optional[dict] = None) -> dict:
     """A shippable copy of a checkpoint: the weights in `dtype` (floating tensors only; the
     loader casts them back to float32), configs, skeleton, standardisation, step, best
     validation NLL, data summary and wall time -- no optimiser, schedule or RNG state.
-    Returns the written dict's metadata (sizes in bytes included after the write)."""
+    `inference`: model-config fields that only act at inference (e.g. ``{"mask_fill": "mean"}``)
+    to set in the shipped config.  Returns the written dict's metadata (size in bytes)."""
     ckpt = read_checkpoint(src)
+    allowed = {"mask_fill"}
+    if inference and set(inference) - allowed:
+        raise GraphMoGlowError(f"only {', '.join(sorted(allowed))} may change on a trained model")
     weights = {k: (v.to(dtype) if v.is_floating_point() else v) for k, v in ckpt["model"].items()}
     out = {k: ckpt.get(k) for k in ("format", "format_version", "model_config", "train_config", "skeleton",
                                      "mean", "std", "step", "best_val_nll", "data", "wall_s")}
+    out["model_config"] = {**ckpt["model_config"], **(inference or {})}
     out.update(model=weights, optimizer=None, scheduler=None, rng=None, weights_dtype=str(dtype).replace("torch.", ""))
     save_with(Path(dst), lambda tmp: torch.save(out, tmp))
     return {"step": out["step"], "bytes": Path(dst).stat().st_size, "weights_dtype": out["weights_dtype"]}

@@ -39,6 +39,12 @@ from .features import n_joints_of, reverse, split
 
 DIRECTIONS = ("forward", "both")
 
+#: Default Adam iterations per model, chosen on the Bandai validation split (docs/RESULTS.md):
+#: for MG, 60 steps of 0.1 cm improved every setting over its start; for STMG every number of
+#: steps made the right arm and random markers worse than the start, so its default is the
+#: start itself (0 steps); SMG was not measured and gets the safe default too.
+DEFAULT_STEPS = {"mg": 60, "smg": 0, "stmg": 0}
+
 
 @dataclass
 class MapConfig:

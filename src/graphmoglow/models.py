@@ -91,7 +91,12 @@ class ModelConfig:
         temporal_kernel: ST-GCN temporal kernel (frames) of STMG; SMG's is 1.
         history_dropout: probability that a whole history frame is dropped (training).
         marker_dropout: probability that a history marker is hidden (training; 0 = off).
-        mask_fill: "zero" (0 cm, root frame) or "mean" (training mean) for hidden markers.
+        mask_fill: what hidden history markers read as: "mean" (the training mean, 0 after
+            standardisation: the value history dropout trains the model on) or "zero" (0 cm
+            in the root frame, the paper's literal protocol).  Only used at inference with
+            hidden markers (and with `marker_dropout`), so it may be changed on a trained
+            model.  Default "mean": on the Bandai validation split with the right arm hidden
+            it slid far less (footstep v95 26 vs 60 cm/s STMG, 34 vs 96 MG; docs/RESULTS.md).
         mask_channel: append the observed indicator per node to the history input.
         scale_eps: floor of the coupling's sigmoid scale.
         min_std: the floor (cm; rad/frame for the rotational control) the model applies to
@@ -118,7 +123,7 @@ class ModelConfig:
     temporal_kernel: int = 9
     history_dropout: float = 0.95
     marker_dropout: float = 0.0
-    mask_fill: str = "zero"
+    mask_fill: str = "mean"
     mask_channel: bool = False
     scale_eps: float = 1e-6
     min_std: float = 1e-2

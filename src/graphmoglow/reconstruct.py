@@ -51,7 +51,7 @@ import numpy as np
 
 from .errors import GraphMoGlowError, InputFileError
 from .features import n_joints_of, reverse
-from .impute import DIRECTIONS, MapConfig, baseline_start
+from .impute import DEFAULT_STEPS, DIRECTIONS, MapConfig, baseline_start
 from .io.sequence import FALLBACK_FPS, load_sequence, save_sequence, sequence_header
 from .sampling import placement, to_numpy
 from .skeleton import Skeleton
@@ -299,7 +299,8 @@ class ReconstructConfig:
         map_start: ``map``: ``fill`` or a baseline NAME[:key=value,...] (`baselines.BASELINES`)
             fitted on the training split of `data`.
         data: prepared folder whose training split fits a baseline start.
-        map_steps, map_lr, map_directions, map_anchor, map_bone: `impute.MapConfig` fields.
+        map_steps, map_lr, map_directions, map_anchor, map_bone: `impute.MapConfig` fields;
+            map_steps None = the model's default (`impute.DEFAULT_STEPS`).
         foot_lock: pin the feet during detected contacts afterwards (`graphmoglow.footlock`;
             observed markers of the legs may then move: the header says how far).
         bvh: also write the filled take (its first sequence) as BVH here.
@@ -318,7 +319,7 @@ class ReconstructConfig:
     device: str = "cpu"
     map_start: str = "fill"
     data: str | None = None
-    map_steps: int = MapConfig.steps
+    map_steps: int | None = None
     map_lr: float = MapConfig.lr
     map_directions: str = MapConfig.directions
     map_anchor: float = MapConfig.anchor
@@ -365,7 +366,8 @@ def reconstruct_file(cfg: ReconstructConfig) -> Path:
     start = None
     if cfg.procedure == "map" and cfg.map_start != "fill":
         start = baseline_start(cfg.map_start, cfg.data, clips, hidden)
-    map_cfg = MapConfig(steps=cfg.map_steps, lr=cfg.map_lr, directions=cfg.map_directions, anchor=cfg.map_anchor,
+    steps = cfg.map_steps if cfg.map_steps is not None else DEFAULT_STEPS.get(model.config.model, 0)
+    map_cfg = MapConfig(steps=steps, lr=cfg.map_lr, directions=cfg.map_directions, anchor=cfg.map_anchor,
                         bone=cfg.map_bone, progress=True)
     out = reconstruct(model, clips, hidden, cfg.procedure, cfg.samples, cfg.combine, cfg.seed, start, map_cfg)
     extra: dict = {}
@@ -424,7 +426,8 @@ def add_reconstruct_arguments(p: argparse.ArgumentParser) -> None:
                    help="map: start from the fill procedure (default) or a baseline NAME[:key=value,...] "
                         "fitted on --data's training split, e.g. st_gaussian:half_width=8,ridge_cm2=1e-4")
     p.add_argument("--data", default=d.data, help="prepared folder (its training split fits a --map-start baseline)")
-    p.add_argument("--map-steps", type=int, default=d.map_steps, help=f"map: Adam iterations (default {d.map_steps})")
+    p.add_argument("--map-steps", type=int, default=d.map_steps,
+                   help=f"map: Adam iterations (default per model, chosen on validation: {DEFAULT_STEPS})")
     p.add_argument("--map-lr", type=float, default=d.map_lr, help=f"map: Adam step size, cm (default {d.map_lr})")
     p.add_argument("--map-directions", choices=DIRECTIONS, default=d.map_directions,
                    help="map: likelihood of the take forward only, or forward + time-reversed (default)")
