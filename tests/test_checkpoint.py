@@ -34,13 +34,21 @@ def test_export_weights_is_small_and_loads_back_to_float32(tmp_path):
     write_checkpoint(tmp_path / "full.pt", model)
     meta = ck.export_weights(tmp_path / "full.pt", tmp_path / "ship.pt", torch.bfloat16)
     raw = torch.load(tmp_path / "ship.pt", weights_only=True)
-    assert raw["optimizer"] is None and raw["rng"] is None and meta["weights_dtype"] == "bfloat16"
-    assert all(v.dtype == torch.bfloat16 for v in raw["model"].values() if v.is_floating_point())
+    assert raw["optimizer"] is None and raw["rng"] is None and meta["weights_dtype"].startswith("bfloat16")
+    low = {k for k in raw["model"] if ck.SHIPPED_LOW_PRECISION in k}
+    assert low and all(raw["model"][k].dtype == torch.bfloat16 for k in low if raw["model"][k].is_floating_point())
+    # the standardisation, ActNorm and the 1x1 convolutions cannot be rounded: float32
+    assert all(v.dtype == torch.float32 for k, v in raw["model"].items() if k not in low and v.is_floating_point())
     shipped, _ = ck.load_checkpoint(tmp_path / "ship.pt")
     assert all(p.dtype == torch.float32 for p in shipped.parameters())
-    for (k, a), b in zip(model.state_dict().items(), shipped.state_dict().values()):
-        if a.is_floating_point():  # bf16 keeps ~3 significant digits
-            assert torch.allclose(a, b, rtol=1e-2, atol=1e-2), k
+    x = torch.from_numpy(data[:2])
+    with torch.no_grad():
+        a, b = model.log_prob(x), shipped.log_prob(x)
+    assert torch.allclose(a, b, rtol=1e-2, atol=0.05 * float(a.abs().mean()))
+    assert ck.export_weights(tmp_path / "full.pt", tmp_path / "s2.pt", inference={"mask_fill": "zero"})
+    assert ck.load_checkpoint(tmp_path / "s2.pt")[0].config.mask_fill == "zero"
+    with pytest.raises(GraphMoGlowError, match="only mask_fill"):
+        ck.export_weights(tmp_path / "full.pt", tmp_path / "s3.pt", inference={"hidden": 3})
 
 
 @pytest.mark.parametrize("name", sorted(SHIPPED))

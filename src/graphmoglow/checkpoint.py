@@ -145,19 +145,30 @@ def load_checkpoint(path: str | Path, map_location: Any = "cpu") -> tuple[Motion
 
 def export_weights(src: str | Path, dst: str | Path, dtype: torch.dtype = torch.bfloat16,
                    inference: Optional[dict] = None) -> dict:
-    """A shippable copy of a checkpoint: the weights in `dtype` (floating tensors only; the
-    loader casts them back to float32), configs, skeleton, standardisation, step, best
-    validation NLL, data summary and wall time -- no optimiser, schedule or RNG state.
-    `inference`: model-config fields that only act at inference (e.g. ``{"mask_fill": "mean"}``)
-    to set in the shipped config.  Returns the written dict's metadata (size in bytes)."""
+    """A shippable copy of a checkpoint: configs, skeleton, standardisation, step, best
+    validation NLL, data summary, wall time and the weights -- no optimiser, schedule or RNG
+    state.  The coupling networks' weights (LSTMs, S-GCNs, output layers: ~97 % of the
+    parameters) are stored in `dtype`; everything else stays float32, because it cannot be
+    rounded: the standardisation (mean ~ 100 cm at bf16's 8 bits is +-0.5 cm; rounding it
+    moved the validation NLL from -0.64 to +2.6 nats/dim), ActNorm, the LU 1x1 convolutions and
+    the history encoder.  With that split, bf16 changed STMG's / MG's validation NLL by < 1e-3.
+    The loader casts everything back to float32.  `inference`: model-config fields that only
+    act at inference (``{"mask_fill": "mean"}``) to set in the shipped config.  Returns the
+    written file's step, size in bytes and weights dtype."""
     ckpt = read_checkpoint(src)
     allowed = {"mask_fill"}
     if inference and set(inference) - allowed:
         raise GraphMoGlowError(f"only {', '.join(sorted(allowed))} may change on a trained model")
-    weights = {k: (v.to(dtype) if v.is_floating_point() else v) for k, v in ckpt["model"].items()}
+    weights = {k: (v.to(dtype) if v.is_floating_point() and SHIPPED_LOW_PRECISION in k else v)
+               for k, v in ckpt["model"].items()}
     out = {k: ckpt.get(k) for k in ("format", "format_version", "model_config", "train_config", "skeleton",
                                      "mean", "std", "step", "best_val_nll", "data", "wall_s")}
     out["model_config"] = {**ckpt["model_config"], **(inference or {})}
-    out.update(model=weights, optimizer=None, scheduler=None, rng=None, weights_dtype=str(dtype).replace("torch.", ""))
+    out.update(model=weights, optimizer=None, scheduler=None, rng=None,
+               weights_dtype=f"{str(dtype).replace('torch.', '')} (coupling networks), float32 (the rest)")
     save_with(Path(dst), lambda tmp: torch.save(out, tmp))
     return {"step": out["step"], "bytes": Path(dst).stat().st_size, "weights_dtype": out["weights_dtype"]}
+
+
+#: state-dict keys containing this are stored in low precision by `export_weights`
+SHIPPED_LOW_PRECISION = ".coupling.net."
