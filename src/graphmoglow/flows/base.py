@@ -45,6 +45,23 @@ class InvertibleLayer(nn.Module):
         raise NotImplementedError
 
 
+class CompositeLayer(InvertibleLayer):
+    """An invertible layer made of others: subclasses give `_run(x, cond, state, inverse)`
+    (usually one `cascade`), which serves both directions."""
+
+    def _run(self, x: torch.Tensor, cond: Optional[torch.Tensor], state: LayerState,
+             inverse: bool) -> FlowOutput:
+        raise NotImplementedError
+
+    def forward(self, x: torch.Tensor, cond: Optional[torch.Tensor] = None,
+                state: LayerState = None) -> FlowOutput:
+        return self._run(x, cond, state, inverse=False)
+
+    def inverse(self, y: torch.Tensor, cond: Optional[torch.Tensor] = None,
+                state: LayerState = None) -> FlowOutput:
+        return self._run(y, cond, state, inverse=True)
+
+
 def cascade(layers: Sequence[InvertibleLayer], x: torch.Tensor, cond: Optional[torch.Tensor],
             states: Sequence[LayerState], inverse: bool = False) -> tuple[torch.Tensor, torch.Tensor, tuple[LayerState, ...]]:
     """Run `layers` in order (forward) or in reverse order through their inverses.

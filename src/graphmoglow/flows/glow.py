@@ -15,7 +15,7 @@ import torch
 from torch import nn
 
 from .actnorm import ActNorm
-from .base import FlowOutput, InvertibleLayer, LayerState, cascade
+from .base import CompositeLayer, FlowOutput, LayerState, cascade
 from .coupling import AffineCoupling
 from .invconv import InvConv1x1
 
@@ -28,7 +28,7 @@ def gaussian_log_prob(z: torch.Tensor) -> torch.Tensor:
     return -0.5 * (z * z + LOG_2PI).sum(dim=(-2, -1))
 
 
-class FlowStep(InvertibleLayer):
+class FlowStep(CompositeLayer):
     """One step of flow: ActNorm, 1x1 conv, affine coupling; its state is the coupling's.
 
     Arguments:
@@ -49,16 +49,8 @@ class FlowStep(InvertibleLayer):
         x, logdet, states = cascade(layers, x, cond, (None, None, state), inverse)
         return x, logdet, states[2]
 
-    def forward(self, x: torch.Tensor, cond: Optional[torch.Tensor] = None,
-                state: LayerState = None) -> FlowOutput:
-        return self._run(x, cond, state, inverse=False)
 
-    def inverse(self, y: torch.Tensor, cond: Optional[torch.Tensor] = None,
-                state: LayerState = None) -> FlowOutput:
-        return self._run(y, cond, state, inverse=True)
-
-
-class Glow(InvertibleLayer):
+class Glow(CompositeLayer):
     """K flow steps; forward = data -> latent, log-dets summed per frame.
 
     The state is a tuple with one entry per step (None = every step starts from zero).
@@ -78,11 +70,3 @@ class Glow(InvertibleLayer):
         if not isinstance(state, (tuple, list)) or len(state) != len(self.steps):
             raise ValueError(f"a Glow of {len(self.steps)} steps needs one state per step")
         return cascade(list(self.steps), x, cond, tuple(state), inverse)
-
-    def forward(self, x: torch.Tensor, cond: Optional[torch.Tensor] = None,
-                state: LayerState = None) -> FlowOutput:
-        return self._run(x, cond, state, inverse=False)
-
-    def inverse(self, y: torch.Tensor, cond: Optional[torch.Tensor] = None,
-                state: LayerState = None) -> FlowOutput:
-        return self._run(y, cond, state, inverse=True)
