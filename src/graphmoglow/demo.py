@@ -72,22 +72,24 @@ def demo(source: str | Path, out: str | Path, clips: int = 120, steps: int = 600
         model, info = load_checkpoint(run / "best.pt")
         ckpt_path, what = run / "best.pt", f"STMG {steps} steps"
 
-    seeds, data = experiment.test_sequences(prep, model.history, DEMO_FRAMES, DEMO_SEQUENCES)
+    seeds, data = experiment.test_sequences(prep, model.history, DEMO_FRAMES, None)
+    seeds = seeds.spread(DEMO_SEQUENCES)  # over every test clip, not the first ones by name (all runs)
     skel, fps = data.skeleton, data.fps
     truth = seeds.windows
     sequences = experiment.EvaluationSet(truth, seeds.origin, skel, fps, model.history)
     log(f"generate {len(truth)} sequences x {DEMO_FRAMES} frames with the right arm hidden in the seed, "
-        "reconstruct it (paper procedure), evaluate")
-    result = experiment.run_setting(model, sequences, "right_arm", procedures=(experiment.PAPER,),
+        "reconstruct it (fill procedure, mean of 8 candidates), evaluate")
+    proc = experiment.Procedure("fill", 8, "mean")  # reconstruct's default
+    result = experiment.run_setting(model, sequences, "right_arm", procedures=(proc,),
                                     checkpoint=ckpt_path, source="demo", generated_path=out / "generated.npz",
                                     key="demo_right_arm", seed=seed)
     g, gen_metrics = result.generation, result.generation_metrics
-    rec = result.reconstructed["paper"]
+    rec = result.reconstructed[proc.tag]
     save_sequence(out / "reconstructed.npz", rec, result.full_mask, np.zeros(truth.shape[:2], dtype=bool),
-                  np.arange(len(truth)), {**result.header, "procedure": "paper"}, origin=seeds.origin,
+                  np.arange(len(truth)), {**result.header, "procedure": proc.name, "samples": proc.samples, "combine": proc.combine}, origin=seeds.origin,
                   ground_truth=truth)
-    paper = result.row.reconstructions["paper"]
-    rec_metrics = {k: paper[k] for k in RECONSTRUCTION_METRICS}
+    filled = result.row.reconstructions[proc.tag]
+    rec_metrics = {k: filled[k] for k in RECONSTRUCTION_METRICS}
     save_json(out / "metrics.json", {"generation": gen_metrics, "reconstruction": rec_metrics})
     plot_footstep_curves({"GT": gen_metrics["reference"]["footsteps"], "STMG": gen_metrics["footsteps"]},
                          out / "footsteps.png", reference="GT")

@@ -167,6 +167,15 @@ class SeedSet:
     names: list[str]
     report: dict
 
+    def spread(self, n: int) -> "SeedSet":
+        """`n` seeds evenly spaced over these (all of them if there are fewer): a small sample
+        that spans every clip instead of the first clips in name order."""
+        if n >= len(self.windows):
+            return self
+        idx = np.linspace(0, len(self.windows) - 1, n).round().astype(np.int64)
+        return SeedSet(self.windows[idx], self.origin[idx], self.clip[idx], self.start[idx],
+                       [self.names[i] for i in idx], {**self.report, "seeds": n, "spread_from": len(self.windows)})
+
     @property
     def window_index(self) -> np.ndarray:
         """(S,) int64: the distinct window each seed is, numbered in (clip, start) order;
