@@ -75,7 +75,7 @@ def test_sequence_header_records_model_checkpoint_and_extras(tmp_path):
     head = sequence_header("generate", BANDAI21, 25.0, model=model, checkpoint=Path("m.pt"), seed=3,
                            settings={"frames": 7}, source="here")
     assert head["command"] == "generate" and head["checkpoint"] == str(Path("m.pt").resolve())
-    assert head["model"] == "stmg" and head["mask_fill"] == "zero" and head["history"] == model.history
+    assert head["model"] == "stmg" and head["mask_fill"] == "mean" and head["history"] == model.history
     assert head["settings"] == {"frames": 7} and head["seed"] == 3 and head["source"] == "here"
     assert head["skeleton"] == BANDAI21.to_dict() and head["fps"] == 25.0
     assert json.loads(json.dumps(head)) == head  # JSON-ready

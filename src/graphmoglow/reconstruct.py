@@ -299,10 +299,8 @@ class ReconstructConfig:
         map_start: ``map``: ``fill`` or a baseline NAME[:key=value,...] (`baselines.BASELINES`)
             fitted on the training split of `data`.
         data: prepared folder whose training split fits a baseline start.
-        map_steps, map_lr, map_directions, map_anchor, map_bone: `impute.MapConfig` fields;
-            map_steps None = the model's default (`impute.DEFAULT_STEPS`).
-        foot_lock: pin the feet during detected contacts afterwards (`graphmoglow.footlock`;
-            observed markers of the legs may then move: the header says how far).
+        map_steps, map_lr, map_directions, map_anchor, map_bone: `impute.MapConfig` fields (steps None: `impute.DEFAULT_STEPS`).
+        foot_lock: pin the feet in detected contacts afterwards (`footlock`; leg markers may move: the header says how far).
         bvh: also write the filled take (its first sequence) as BVH here.
     """
 
@@ -378,7 +376,7 @@ def reconstruct_file(cfg: ReconstructConfig) -> Path:
         extra["foot_lock"] = lock.summary()
     seconds = time.perf_counter() - t0
     header = sequence_header(
-        "reconstruct", skeleton, fps, model=model, checkpoint=cfg.checkpoint, seed=cfg.seed, settings=asdict(cfg),
+        "reconstruct", skeleton, fps, model=model, checkpoint=info["path"], seed=cfg.seed, settings=asdict(cfg),
         input=str(Path(cfg.input).resolve()), seconds=round(seconds, 3),
         input_header=in_header if len(json.dumps(in_header)) < 100_000 else {}, **extra,
     )
@@ -431,8 +429,8 @@ def add_reconstruct_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--map-lr", type=float, default=d.map_lr, help=f"map: Adam step size, cm (default {d.map_lr})")
     p.add_argument("--map-directions", choices=DIRECTIONS, default=d.map_directions,
                    help="map: likelihood of the take forward only, or forward + time-reversed (default)")
-    p.add_argument("--map-anchor", type=float, default=d.map_anchor, help="map: weight of |X - start|^2 (nats/cm^2)")
-    p.add_argument("--map-bone", type=float, default=d.map_bone, help="map: weight of bone-length deviations^2")
+    for name, what in (("anchor", "|X - start|^2"), ("bone", "squared bone-length deviations")):
+        p.add_argument(f"--map-{name}", type=float, default=getattr(d, f"map_{name}"), help=f"map: weight of {what} (nats/cm^2)")
     p.add_argument("--foot-lock", action="store_true", default=d.foot_lock,
                    help="pin the feet during detected contacts afterwards (two-bone IK; graphmoglow.footlock)")
     p.add_argument("--bvh", default=d.bvh, help="also write the filled take (first sequence) as BVH")

@@ -365,7 +365,7 @@ def generate_file(cfg: GenerateConfig) -> Path:
         out["clips"], extra["foot_lock"] = locked, lock.summary()
     seconds = time.perf_counter() - t0
     header = sequence_header(
-        "generate", skeleton, fps, model=model, checkpoint=cfg.checkpoint, seed=cfg.seed, settings=asdict(cfg),
+        "generate", skeleton, fps, model=model, checkpoint=info["path"], seed=cfg.seed, settings=asdict(cfg),
         source=source, seeds=seeds.report, seed_clips=seeds.names, seed_starts=seeds.start.tolist(),
         seconds=round(seconds, 3),
         non_finite_sequences=int((~np.isfinite(out["clips"])).any(axis=(1, 2)).sum()), **extra,
