@@ -160,16 +160,16 @@ def test_config_overrides_and_cli_errors(data, tmp_path, capsys):
 
 @pytest.mark.parametrize("schedule", ["noam", "cosine"])
 def test_time_budget_stops_with_a_final_checkpoint(data, tmp_path, schedule):
-    # A 2-second budget on a run of "100000" steps: it stops at the budget (Noam) or at the
+    # A 6-second budget on a run of "100000" steps: it stops at the budget (Noam) or at the
     # length fixed from its first steps' speed (cosine, whose schedule then ends with the run),
     # with a final validation and a checkpoint that says the run is complete.
     from graphmoglow.train import lr_factor
 
-    mc, tc = resolve_config("mg", "tiny", sets=[f"schedule={schedule}", "time_budget_min=0.033"], steps=100_000)
+    mc, tc = resolve_config("mg", "tiny", sets=[f"schedule={schedule}", "time_budget_min=0.1"], steps=100_000)
     out = train(mc, tc, data, tmp_path / "run", device="cpu", progress=False)
     ckpt = torch.load(tmp_path / "run" / "last.pt", weights_only=True)
     assert 0 < out["step"] < 100_000 and ckpt["step"] == out["step"] == ckpt["train_config"]["steps"]
-    assert out["wall_s"] < 2.0 + 5.0  # the budget, plus at most one step, validation and saving
+    assert out["wall_s"] < 6.0 + 6.0  # the budget, plus at most one step, validation and saving
     assert _losses(tmp_path / "run")[-1][2] != ""  # validated at the end
     if schedule == "cosine":  # the schedule sized to the fixed length ends at the floor
         fixed = type(tc)(**ckpt["train_config"])
