@@ -174,8 +174,9 @@ def test_conditioning_mean_fill_and_mask_channel():
         HistoryEncoder(M, H, mask_fill="nearest")
 
 
-def test_marker_dropout_hides_markers_in_training_only():
-    enc = HistoryEncoder(M, H, marker_dropout=0.5)
+def _train_only(enc):
+    """enc's conditioning of a fixed window in train mode (seeded), after checking that eval
+    mode equals a plain encoder's and train mode does not; with the plain one and the inputs."""
     pose, control, zero_cm = _window()
     plain = HistoryEncoder(M, H)(pose, control, None, zero_cm)
     enc.eval()
@@ -184,6 +185,12 @@ def test_marker_dropout_hides_markers_in_training_only():
     torch.manual_seed(0)
     cond = enc(pose, control, None, zero_cm)
     assert not torch.equal(cond, plain)
+    return cond, plain, pose, zero_cm
+
+
+def test_marker_dropout_hides_markers_in_training_only():
+    enc = HistoryEncoder(M, H, marker_dropout=0.5)
+    cond, plain, pose, zero_cm = _train_only(enc)
     # Each history marker is either kept or filled whole (x, y, z at 0 cm), never anything else.
     hist, orig = _history_part(enc, cond), _unfolded(pose)
     kept = (hist == orig).all(-1)
@@ -194,14 +201,7 @@ def test_marker_dropout_hides_markers_in_training_only():
 
 def test_history_dropout_drops_whole_frames_in_training_only():
     enc = HistoryEncoder(M, H, history_dropout=0.5)
-    pose, control, zero_cm = _window()
-    plain = HistoryEncoder(M, H)(pose, control, None, zero_cm)
-    enc.eval()
-    assert torch.equal(enc(pose, control, None, zero_cm), plain)
-    enc.train()
-    torch.manual_seed(0)
-    cond = enc(pose, control, None, zero_cm)
-    assert not torch.equal(cond, plain)
+    cond, plain, pose, _ = _train_only(enc)
     # Per target frame and history slot the whole pose is kept or set to the mean (0).
     hist, orig = _history_part(enc, cond), _unfolded(pose)
     kept = (hist == orig).flatten(-2).all(-1)
