@@ -40,10 +40,11 @@ from .features import n_joints_of, reverse, split
 DIRECTIONS = ("forward", "both")
 
 #: Default Adam iterations per model, chosen on the Bandai validation split (docs/RESULTS.md):
-#: for MG, 60 steps of 0.1 cm improved every setting over its start; for STMG every number of
-#: steps made the right arm and random markers worse than the start, so its default is the
-#: start itself (0 steps); SMG was not measured and gets the safe default too.
-DEFAULT_STEPS = {"mg": 60, "smg": 0, "stmg": 0}
+#: for MG, 10 steps of 0.1 cm improved all 10 validation settings over their start (paper
+#: protocol and gaps of 0.5 / 1 s); 60 steps helped the paper protocol more but made a 0.5 s
+#: right-arm gap worse.  For STMG every number of steps made the right arm and random markers
+#: worse than the start, so its default is the start itself (0); SMG was not measured (0).
+DEFAULT_STEPS = {"mg": 10, "smg": 0, "stmg": 0}
 
 
 @dataclass
