@@ -40,7 +40,7 @@ from .features import n_joints_of, reverse, split
 DIRECTIONS = ("forward", "both")
 
 #: Default Adam iterations per model, chosen on the Bandai validation split (docs/RESULTS.md):
-#: for MG, 10 steps of 0.1 cm improved all 10 validation settings over their start (paper
+#: for MG, 10 steps of 0.1 cm improved all 11 validation settings over their start (paper
 #: protocol and gaps of 0.5 / 1 s); 60 steps helped the paper protocol more but made a 0.5 s
 #: right-arm gap worse.  For STMG every number of steps made the right arm and random markers
 #: worse than the start, so its default is the start itself (0); SMG was not measured (0).
