@@ -157,8 +157,9 @@ def test_evaluate_job_defaults_and_python_call(tmp_path, rng):
     """EvaluateConfig, the CLI and evaluate_sequences share their defaults; evaluate_file
     writes what the command writes."""
     import argparse
+
+    from graphmoglow.cli import config_from_args
     import inspect
-    from dataclasses import fields
 
     from graphmoglow.evaluate import EvaluateConfig, add_evaluate_arguments, evaluate_file
     from graphmoglow.metrics.footsteps import DEFAULT_V_TOLS
@@ -166,7 +167,7 @@ def test_evaluate_job_defaults_and_python_call(tmp_path, rng):
     parser = argparse.ArgumentParser()
     add_evaluate_arguments(parser)
     args = parser.parse_args(["--reference", "r.npz", "--generated", "g.npz", "--out", "m.json"])
-    cfg = EvaluateConfig(**{f.name: getattr(args, f.name) for f in fields(EvaluateConfig)})
+    cfg = config_from_args(EvaluateConfig, args)
     assert cfg == EvaluateConfig(reference="r.npz", generated="g.npz", out="m.json")
     sig = inspect.signature(evaluate_sequences).parameters
     for name in ("task", "min_samples", "max_gap", "contact_cm", "slide_cm_s"):

@@ -173,8 +173,9 @@ def test_reconstruct_job_defaults_and_python_call(tmp_path):
     """reconstruct(), ReconstructConfig and the CLI share their defaults (8 candidates,
     averaged), and reconstruct_file writes what the command writes."""
     import argparse
+
+    from graphmoglow.cli import config_from_args
     import inspect
-    from dataclasses import fields
 
     from gen_fixtures import write_checkpoint
 
@@ -185,7 +186,7 @@ def test_reconstruct_job_defaults_and_python_call(tmp_path):
     parser = argparse.ArgumentParser()
     add_reconstruct_arguments(parser)
     args = parser.parse_args(["--checkpoint", "c.pt", "--input", "i.npz", "--out", "o.npz"])
-    cfg = ReconstructConfig(**{f.name: getattr(args, f.name) for f in fields(ReconstructConfig)})
+    cfg = config_from_args(ReconstructConfig, args)
     assert cfg == ReconstructConfig(checkpoint="c.pt", input="i.npz", out="o.npz")
     sig = inspect.signature(reconstruct).parameters
     assert (sig["samples"].default, sig["combine"].default, sig["procedure"].default) == \

@@ -208,7 +208,8 @@ def test_generate_and_reconstruct_on_cuda_match_cpu():
 def test_generate_job_from_python_equals_the_command(tmp_path, rng):
     """generate_file(GenerateConfig) is what the command runs, with the same defaults."""
     import argparse
-    from dataclasses import fields
+
+    from graphmoglow.cli import config_from_args
 
     from gen_fixtures import write_checkpoint, write_prepared
 
@@ -218,7 +219,7 @@ def test_generate_job_from_python_equals_the_command(tmp_path, rng):
     parser = argparse.ArgumentParser()
     add_generate_arguments(parser)
     args = parser.parse_args(["--checkpoint", "c.pt", "--data", "d", "--out", "o.npz"])
-    assert GenerateConfig(**{f.name: getattr(args, f.name) for f in fields(GenerateConfig)}) == \
+    assert config_from_args(GenerateConfig, args) == \
         GenerateConfig(checkpoint="c.pt", out="o.npz", data="d")
     model, _ = tiny_model("smg")
     ckpt = tmp_path / "m.pt"

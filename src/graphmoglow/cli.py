@@ -10,10 +10,14 @@ User errors (`GraphMoGlowError`, missing files) print one line and exit with sta
 from __future__ import annotations
 
 import argparse
+from dataclasses import fields
+from typing import TypeVar
 import importlib
 import sys
 
 from .errors import GraphMoGlowError
+
+T = TypeVar("T")
 
 #: command -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -29,6 +33,12 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("graphmoglow.demo", "short end-to-end run: prepare, train, generate, reconstruct, evaluate, render"),
     "reproduce": ("graphmoglow.experiment", "the paper's experiment grid and report (Tables I and II)"),
 }
+
+
+def config_from_args(cls: type[T], args: argparse.Namespace) -> T:
+    """The job config `cls` (a dataclass) from parsed arguments of the same names: how every
+    command turns its arguments into the config its job function takes."""
+    return cls(**{f.name: getattr(args, f.name) for f in fields(cls)})
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -27,7 +27,7 @@ sets of equally long sequences (the JSON records both lengths).
 from __future__ import annotations
 
 import argparse
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np
@@ -301,7 +301,9 @@ def add_evaluate_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def evaluate_command(args: argparse.Namespace) -> int:
-    cfg = EvaluateConfig(**{f.name: getattr(args, f.name) for f in fields(EvaluateConfig)})
+    from .cli import config_from_args
+
+    cfg = config_from_args(EvaluateConfig, args)
     result = evaluate_file(cfg)
     if cfg.task == "generation" and result["frames"] == "all":
         print("note: the generated file marks no frame as generated; every frame was evaluated")

@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import argparse
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -438,7 +438,9 @@ def add_reconstruct_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def reconstruct_command(args: argparse.Namespace) -> int:
-    cfg = ReconstructConfig(**{f.name: getattr(args, f.name) for f in fields(ReconstructConfig)})
+    from .cli import config_from_args
+
+    cfg = config_from_args(ReconstructConfig, args)
     path = reconstruct_file(cfg)
     seq = load_sequence(path)
     n, t_len, _ = seq.clips.shape

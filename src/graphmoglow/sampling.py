@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import argparse
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -415,7 +415,9 @@ def add_generate_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def generate_command(args: argparse.Namespace) -> int:
-    cfg = GenerateConfig(**{f.name: getattr(args, f.name) for f in fields(GenerateConfig)})
+    from .cli import config_from_args
+
+    cfg = config_from_args(GenerateConfig, args)
     path = generate_file(cfg)
     seq = load_sequence(path)
     head, r = seq.header, seq.header["seeds"]
