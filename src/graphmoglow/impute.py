@@ -151,7 +151,7 @@ def map_impute(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndar
     if cfg.progress:
         from tqdm import tqdm
 
-        batches = tqdm(batches, desc="map", unit="batch", total=len(range(0, n, cfg.batch_size)))
+        batches = tqdm(batches, desc="map", unit="batch")
     was_training = model.training
     grads = [p.requires_grad for p in model.parameters()]
     model.eval()
@@ -190,7 +190,7 @@ def _optimise(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndarr
               length: int, bones: tuple[np.ndarray, np.ndarray], cfg: MapConfig, record: tuple[int, ...] = ()):
     """One batch: returns the (B, T, M, 3) poses (filled where hidden), the start and final
     objectives per take, the iterations run and the recorded snapshots."""
-    b, t_len, d = clips.shape
+    b, _, d = clips.shape
     m = n_joints_of(d)
     ref = model.mean
     dev, dt = ref.device, ref.dtype
@@ -203,17 +203,19 @@ def _optimise(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndarr
     control = torch.as_tensor(split(crop)[1], device=dev, dtype=dt)
     rev_control = None
     if cfg.directions == "both":
-        before = np.where((starts > 0)[:, None], split(clips[np.arange(b), np.maximum(starts - 1, 0)])[1], np.nan)
-        rev = np.stack([reverse(crop[i], before=None if starts[i] == 0 else before[i]) for i in range(b)])
+        # the step into each crop's first frame, where the take has a frame before it
+        rev = np.stack([reverse(crop[i], before=None if starts[i] == 0 else split(clips[i, starts[i] - 1])[1])
+                        for i in range(b)])
         rev_control = torch.as_tensor(split(rev)[1], device=dev, dtype=dt)
     mask = torch.as_tensor(crop_hidden, device=dev)[..., None]
     obs = torch.as_tensor(pose_obs, device=dev, dtype=dt)
     x0 = torch.as_tensor(pose_start, device=dev, dtype=dt)
     param = x0.clone().requires_grad_(True)
-    child, parent = (torch.as_tensor(a, device=dev) for a in bones)
+    child_np, parent_np = bones
+    child, parent = torch.as_tensor(child_np, device=dev), torch.as_tensor(parent_np, device=dev)
     # Reference bone lengths: each take's median over frames where both ends are observed.
-    seen = ~(crop_hidden[:, :, child.cpu().numpy()] | crop_hidden[:, :, parent.cpu().numpy()])
-    lengths = np.linalg.norm(pose_obs[:, :, child.cpu().numpy()] - pose_obs[:, :, parent.cpu().numpy()], axis=-1)
+    seen = ~(crop_hidden[:, :, child_np] | crop_hidden[:, :, parent_np])
+    lengths = np.linalg.norm(pose_obs[:, :, child_np] - pose_obs[:, :, parent_np], axis=-1)
     ref_len = np.nanmedian(np.where(seen, lengths, np.nan), axis=1)
     ref_len = torch.as_tensor(np.nan_to_num(ref_len, nan=0.0), device=dev, dtype=dt)
     bone_known = torch.as_tensor(seen.any(axis=1), device=dev)
