@@ -71,15 +71,25 @@ def test_kernel_scales_schedule():
 
 
 def test_sgcn_equals_explicit_sum():
+    """The one-matrix form of the layer is Eq. 9, values and gradients, in float64."""
     s = sk.get("bandai21")
     a = partition_adjacency(s, 2)
-    conv = SpatialGraphConv(a, 3, 4)
-    x = torch.randn(2, 21, 3)
-    w = conv.linear.weight.reshape(5, 4, 3)
-    bias = conv.linear.bias.reshape(5, 4)
-    at = torch.as_tensor(a)
-    expect = sum(at[k] @ (x @ w[k].T + bias[k]) for k in range(5))
-    assert torch.allclose(conv(x), expect, atol=1e-5)
+    conv = SpatialGraphConv(a, 3, 4).double()
+    x = torch.randn(2, 6, 21, 3, dtype=torch.float64)
+    at = torch.as_tensor(a, dtype=torch.float64)
+
+    def explicit():
+        w = conv.linear.weight.reshape(5, 4, 3)
+        bias = conv.linear.bias.reshape(5, 4)
+        return sum(at[k] @ (x @ w[k].T + bias[k]) for k in range(5))
+
+    y = conv(x)
+    assert y.shape == (2, 6, 21, 4)
+    assert torch.allclose(y, explicit(), atol=1e-12)
+    g = torch.autograd.grad(y.square().sum(), list(conv.parameters()))
+    g_ref = torch.autograd.grad(explicit().square().sum(), list(conv.parameters()))
+    for a_, b_ in zip(g, g_ref):
+        assert torch.allclose(a_, b_, atol=1e-10)
 
 
 def test_stgcn_shape_and_temporal_reach():

@@ -29,13 +29,28 @@ class SpatialGraphConv(nn.Module):
         self.out_channels = out_channels
         self.linear = nn.Linear(in_channels, self.n_subsets * out_channels)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def dense(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The layer as one linear map on the flattened nodes: (V C_out, V C_in) and (V C_out,).
+
+        M[i c, j d] = sum_k A_k[i, j] W_k[c, d] and bias[i c] = sum_k (sum_j A_k[i, j]) b_k[c]:
+        the same function as Eq. 9, as a single matrix product.  Built from the parameters on
+        every call (K V^2 C_in C_out multiply-adds, negligible), so gradients reach W and b."""
         k, v, _ = self.adjacency.shape
-        # Apply W_k first (one matmul for all subsets), then aggregate over neighbours.
-        xw = self.linear(x).reshape(*x.shape[:-1], k, self.out_channels)  # (..., V, K, C)
-        xw = xw.movedim(-2, -3)  # (..., K, V, C)
-        y = torch.matmul(self.adjacency.to(xw.dtype), xw)  # (..., K, V, C)
-        return y.sum(dim=-3)
+        c_out, c_in = self.out_channels, self.linear.in_features
+        a = self.adjacency.to(self.linear.weight.dtype)
+        w = self.linear.weight.reshape(k, c_out, c_in)
+        m = torch.einsum("kij,kcd->icjd", a, w).reshape(v * c_out, v * c_in)
+        bias = torch.einsum("kij,kc->ic", a, self.linear.bias.reshape(k, c_out)).reshape(v * c_out)
+        return m, bias
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        # One matrix product on the flattened graph signal (`dense`): on the small graphs
+        # here this is faster than W_k then the neighbour sums, a batched product of tiny
+        # (V, V) matrices with a transposed copy around it.
+        v = self.adjacency.shape[-1]
+        m, bias = self.dense()
+        y = nn.functional.linear(x.reshape(*x.shape[:-2], v * x.shape[-1]), m, bias)
+        return y.reshape(*x.shape[:-2], v, self.out_channels)
 
 
 class SGCN(nn.Module):

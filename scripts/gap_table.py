@@ -1,0 +1,160 @@
+"""Issue 10's one table: every gap-filling method x model x setting, on one split.
+
+Methods: linear / cubic interpolation, PCA, the per-frame and the spatio-temporal conditional
+Gaussian, time-delay PCA (all fitted on train), and per model `fill` (8 candidates, mean) and
+`map` (`impute.DEFAULT_STEPS` Adam steps from the spatio-temporal Gaussian; where a model's
+default is 0 steps, `map` returns its start and is not rerun).  Settings: the paper's protocol
+(hidden in the first H frames), gaps of 0.25 / 0.5 / 1 / 2 s centred in the window, and random
+dropouts (``random:RATE:MEANLEN``), each for the right arm, the left leg, both and 4 random
+markers.  Per cell: the hidden-marker error (cm), and over the reconstructed frames (each
+window cropped to its first..last hidden frame) the bone-length RMSE (cm, against the true
+windows' mean bone lengths) and the foot skate (cm/s); the ground truth's on the same crops is
+printed once per setting.  The spatio-temporal Gaussian uses the parameters chosen on
+validation by scripts/choose_baselines.py (frames t-8..t+8, ridge 1e-4 cm^2); time-delay PCA
+chooses its own on the validation split per joint setting (1 s gaps).  Writes JSON, prints
+markdown.
+
+    python scripts/gap_table.py --data prepared/bandai_v2 --split test --every 2 \
+        --checkpoint mg=mg-bandai2 --checkpoint stmg=stmg-bandai2 --out out/gap_table_test.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from graphmoglow.baselines import make_filler
+from graphmoglow.checkpoint import load_checkpoint, resolve_checkpoint
+from graphmoglow.data import load_prepared
+from graphmoglow.impute import DEFAULT_STEPS, MapConfig, map_impute
+from graphmoglow.masks import parse_mask
+from graphmoglow.metrics.bones import bone_analysis
+from graphmoglow.metrics.errors import hidden_marker_error
+from graphmoglow.metrics.footsteps import foot_skating
+from graphmoglow.reconstruct import reconstruct
+
+JOINTS = ("right_arm", "left_leg", "right_arm+left_leg", "random4")
+KINDS = ("paper", "gap0.25", "gap0.5", "gap1", "gap2", "random:0.02:10")
+BASELINE_METHODS = ("linear", "cubic", "pca", "gaussian", "st_gaussian", "td_pca")
+
+
+def build_mask(kind: str, joints: str, n: int, t_len: int, m: int, h: int, skel, fps: float, seed: int) -> np.ndarray:
+    if kind.startswith("random"):
+        return parse_mask(joints, skel, gaps=kind).build(n, t_len, m, seed=seed)
+    setting = parse_mask(joints, skel)
+    if kind == "paper":
+        return setting.build(n, t_len, m, seed=seed, default_span=(0, h))
+    length = int(round(float(kind[3:]) * fps))
+    a = (t_len - length) // 2
+    return setting.build(n, t_len, m, seed=seed, default_span=(a, a + length))
+
+
+def crops(clips: np.ndarray, hidden: np.ndarray) -> list[np.ndarray]:
+    """Each window's frames first..last hidden frame (at least 3 frames, for speeds)."""
+    out = []
+    for c, hm in zip(clips, hidden):
+        f = np.nonzero(hm.any(axis=1))[0]
+        if f.size:
+            a, b = int(f[0]), int(f[-1]) + 1
+            if b - a < 3:
+                a, b = max(0, a - 1), min(len(c), b + 1)
+            out.append(c[a:b])
+    return out
+
+
+def score(filled: np.ndarray, truth: np.ndarray, hidden: np.ndarray, skel, fps: float) -> dict:
+    fc, tc = crops(filled, hidden), crops(truth, hidden)
+    skate = foot_skating(fc, skel, fps)["mean_speed_cm_s"]
+    return {"error_cm": hidden_marker_error(filled, truth, hidden)["mean_cm"],
+            "bone_rmse_cm": bone_analysis(fc, skel, reference=tc)["rmse_cm"],
+            "skate_cm_s": skate}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--split", default="test", choices=["val", "test"])
+    ap.add_argument("--every", type=int, default=1, help="use every k-th window of the split")
+    ap.add_argument("--checkpoint", action="append", default=[], help="MODEL=CKPT (repeatable)")
+    ap.add_argument("--kinds", default=",".join(KINDS))
+    ap.add_argument("--joints", default=",".join(JOINTS))
+    ap.add_argument("--methods", default=",".join(BASELINE_METHODS) + ",fill,map")
+    ap.add_argument("--samples", type=int, default=8)
+    ap.add_argument("--seed", type=int, default=2, help="mask seed (2 = the test masks of choose_baselines)")
+    ap.add_argument("--out", required=True)
+    a = ap.parse_args()
+
+    data = load_prepared(a.data)
+    skel, fps = data.skeleton, data.fps
+    truth = data.windows(a.split)[:: a.every].astype(np.float32)
+    val = data.windows("val")
+    n, t_len, _ = truth.shape
+    m = skel.n_joints
+    models = {}
+    for item in a.checkpoint:
+        name, _, path = item.partition("=")
+        model, info = load_checkpoint(resolve_checkpoint(path))
+        model.eval()
+        models[name] = (model, info["step"])
+    methods = a.methods.split(",")
+    train = data.clips("train")
+    fixed = {"st_gaussian": {"half_width": 8, "ridge_cm2": 1e-4}}
+    fitted = {b: make_filler(b, **fixed.get(b, {})).fit(train) for b in BASELINE_METHODS
+              if (b in methods or b == "st_gaussian") and b != "td_pca"}
+    rows: list[dict] = []
+
+    def add(kind, joints, method, model_name, res, wall):
+        rows.append({"kind": kind, "joints": joints, "method": method, "model": model_name, **res, "wall_s": wall})
+        print(f"{kind:15s} {joints:20s} {method:12s} {model_name or '':5s} err {res['error_cm']:.3f} "
+              f"bone {res['bone_rmse_cm']:.3f} skate {res['skate_cm_s']:.1f} ({wall:.0f} s)", flush=True)
+
+    for joints in a.joints.split(","):
+        td = None
+        if "td_pca" in methods:
+            val_mask = build_mask("gap1", joints, len(val), val.shape[1], m, 10, skel, fps, a.seed - 1)
+            td = make_filler("td_pca").fit(train, val, val_mask)
+        for kind in a.kinds.split(","):
+            hidden = build_mask(kind, joints, n, t_len, m, 10, skel, fps, a.seed)
+            rows.append({"kind": kind, "joints": joints, "method": "ground truth", "model": None,
+                         **score(truth, truth, hidden, skel, fps), "wall_s": 0.0})
+            start = None
+            for method in BASELINE_METHODS:
+                if method not in methods and not (method == "st_gaussian" and "map" in methods):
+                    continue
+                filler = td if method == "td_pca" else fitted[method]
+                t0 = time.perf_counter()
+                filled = filler.fill(truth, hidden)
+                if method == "st_gaussian":
+                    start = filled
+                if method in methods:
+                    add(kind, joints, method, None, score(filled, truth, hidden, skel, fps), time.perf_counter() - t0)
+            for name, (model, _) in models.items():
+                if "fill" in methods:
+                    t0 = time.perf_counter()
+                    filled = reconstruct(model, truth, hidden, "fill", samples=a.samples, seed=a.seed)
+                    add(kind, joints, "fill", name, score(filled, truth, hidden, skel, fps), time.perf_counter() - t0)
+                if "map" in methods and DEFAULT_STEPS[model.config.model] > 0:
+                    t0 = time.perf_counter()
+                    cfg = MapConfig(steps=DEFAULT_STEPS[model.config.model])
+                    filled, _ = map_impute(model, truth, hidden, start, cfg)
+                    add(kind, joints, "map", name, score(filled, truth, hidden, skel, fps), time.perf_counter() - t0)
+    meta = {"data": a.data, "split": a.split, "every": a.every, "n_windows": n, "seed": a.seed,
+            "models": {k: {"checkpoint": c, "step": models[k][1]} for k, c in
+                       (i.partition("=")[::2] for i in a.checkpoint)},
+            "torch_threads": torch.get_num_threads(), "rows": rows}
+    out = Path(a.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.with_suffix(".tmp").write_text(json.dumps(meta, indent=1))
+    os.replace(out.with_suffix(".tmp"), out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
