@@ -174,3 +174,23 @@ def test_time_budget_stops_with_a_final_checkpoint(data, tmp_path, schedule):
     if schedule == "cosine":  # the schedule sized to the fixed length ends at the floor
         fixed = type(tc)(**ckpt["train_config"])
         assert lr_factor(fixed.steps - 1, fixed) == pytest.approx(tc.lr_floor / tc.lr, rel=1e-3)
+
+
+def test_shorter_training_window_cuts_the_same_clips_and_keeps_validation(data, tmp_path):
+    # Clips of 16 frames, the folder's window 16: window=12 cuts 2 windows per clip (stride
+    # 6, the last one flush with the end), trains on them, validates on the folder's
+    # 16-frame windows, and refuses a window that does not exceed the history.
+    from graphmoglow.data import load_prepared
+
+    d = load_prepared(data)
+    assert len(d.window_dataset("train")) == 24 and len(d.window_dataset("train", 12)) == 48
+    assert d.window_dataset("train", 12)[1].shape == (12, D)
+    _run("stmg", data, tmp_path / "w12", 3, window=12)
+    _, info = load_checkpoint(tmp_path / "w12" / "last.pt")
+    assert info["data"]["window"] == 12 and info["data"]["val_window"] == 16
+    assert info["data"]["n_train"] == 48 and info["data"]["n_val"] == 6
+    with pytest.raises(GraphMoGlowError, match="--resume with a different window"):
+        _run("stmg", data, tmp_path / "w12", 6, resume=True)
+    _run("stmg", data, tmp_path / "w12", 6, resume=True, window=12)
+    with pytest.raises(GraphMoGlowError, match="more than history"):
+        resolve_config("mg", "tiny", sets=["window=10"])

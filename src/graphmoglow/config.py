@@ -58,6 +58,10 @@ class TrainConfig:
             checkpoint.  Under a step-sized schedule ("cosine") the run first times its
             first steps and sets `steps` to what fits in the budget, so the schedule ends
             with the budget; that length is stored and `--resume` keeps it.
+        window: frames per training window (0 = the prepared folder's window).  Windows are
+            cut lazily from the split's full clips with the folder's overlap, so a shorter
+            window also trains on clips too short for the folder's; validation keeps the
+            folder's windows, so the NLL stays comparable between runs.
     """
 
     preset: str = "paper"
@@ -78,6 +82,7 @@ class TrainConfig:
     noise_cm: float = 0.01
     schedule: str = "noam"
     time_budget_min: float = 0.0
+    window: int = 0
 
 
 #: preset -> (model overrides, train overrides).  ``paper``: the paper's / MoGlow's values
@@ -187,4 +192,6 @@ def resolve_config(model: str, preset: str, config_file: Optional[str] = None,
         raise GraphMoGlowError(f"unknown schedule {tc.schedule!r}; choose one of {', '.join(SCHEDULES)}")
     if tc.time_budget_min < 0:
         raise GraphMoGlowError("time_budget_min must be >= 0")
+    if tc.window < 0 or (tc.window and tc.window <= mc.history):
+        raise GraphMoGlowError(f"window must be 0 (the data's) or more than history={mc.history} frames, got {tc.window}")
     return mc, tc

@@ -281,10 +281,12 @@ class PreparedData:
         """(N, W, D) float32 windows of a split, cm, not standardised."""
         return self.split(split)["clips"]
 
-    def window_dataset(self, split: str) -> WindowDataset:
-        """Lazy windows of a split (same order as `windows`), for training loops."""
+    def window_dataset(self, split: str, window: int | None = None) -> WindowDataset:
+        """Lazy windows of a split, for training loops: the folder's (same order as
+        `windows`), or windows of `window` frames cut from the same clips with the same overlap."""
         s = self.split(split)
-        return WindowDataset(s["frames"], s["clip_lengths"], WindowIndex(s["clip_lengths"], self.window, float(self.meta["overlap"])))
+        index = WindowIndex(s["clip_lengths"], window or self.window, float(self.meta["overlap"]))
+        return WindowDataset(s["frames"], s["clip_lengths"], index)
 
     def clips(self, split: str) -> list[np.ndarray]:
         """Every clip of a split at full length, [(T_i, D)] float32."""

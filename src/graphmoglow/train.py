@@ -57,14 +57,14 @@ BUDGET_PROBE_STEPS = 30
 
 
 # -- data -------------------------------------------------------------------------------
-def training_windows(data: PreparedData) -> tuple[WindowDataset, np.ndarray]:
-    """Lazy training windows and the (materialised, small) validation windows of a folder,
-    with the errors a user needs when the folder cannot train."""
-    train_ds = data.window_dataset("train")
+def training_windows(data: PreparedData, window: int = 0) -> tuple[WindowDataset, WindowDataset]:
+    """Lazy training windows (of `window` frames, 0 = the folder's) and the folder's
+    validation windows, with the errors a user needs when the folder cannot train."""
+    train_ds = data.window_dataset("train", window or None)
     if len(train_ds) == 0:
         raise InputFileError(data.root / "train.npz",
                              "has no training windows (an evaluation-only folder, or every clip is shorter "
-                             f"than the {data.window}-frame window): it can seed generation and feed "
+                             f"than the {window or data.window}-frame window): it can seed generation and feed "
                              "reconstruction, not train")
     val = data.window_dataset("val")
     if len(val) == 0:
@@ -78,9 +78,10 @@ def _val_subset(val: WindowDataset, n: int) -> np.ndarray:
     return val.batch(np.linspace(0, len(val) - 1, n).round().astype(np.int64))
 
 
-def data_summary(data: PreparedData, n_train: int, n_val: int) -> dict:
-    """What a checkpoint records of the data it was trained on."""
-    return {"path": str(data.root), "fps": data.meta.get("fps"), "window": data.window,
+def data_summary(data: PreparedData, n_train: int, n_val: int, window: int = 0) -> dict:
+    """What a checkpoint records of the data it was trained on (`window`: of training)."""
+    return {"path": str(data.root), "fps": data.meta.get("fps"), "window": window or data.window,
+            "val_window": data.window,
             "dim": int(len(data.meta["mean"])), "n_train": int(n_train), "n_val": int(n_val),
             "version": data.meta.get("version"), "units": data.meta.get("units", "cm")}
 
@@ -263,10 +264,11 @@ def _setup(model_cfg: ModelConfig, train_cfg: TrainConfig, data_dir: str | Path,
     if world > 1 and not dist.is_initialized():
         dist.init_process_group("nccl" if dev.type == "cuda" else "gloo")
     data = load_prepared(data_dir)
-    train_ds, val_ds = training_windows(data)
-    if data.window <= model_cfg.history:
-        raise InputFileError(data.root / "train.npz",
-                             f"windows of {data.window} frames are too short for history {model_cfg.history}")
+    train_ds, val_ds = training_windows(data, train_cfg.window)
+    for w, split in ((train_cfg.window or data.window, "train"), (data.window, "val")):
+        if w <= model_cfg.history:
+            raise InputFileError(data.root / f"{split}.npz",
+                                 f"windows of {w} frames are too short for history {model_cfg.history}")
     random.seed(train_cfg.seed)
     np.random.seed(train_cfg.seed)
     torch.manual_seed(train_cfg.seed)
@@ -284,8 +286,8 @@ def _resume_or_start(r: _Run, resume: bool) -> None:
         diff = _diff_keys(ckpt["model_config"], r.model.config.to_dict())
         if diff:
             raise GraphMoGlowError(f"{last}: --resume with a different model config ({', '.join(diff)} differ)")
-        for k in ("batch_size", "seed"):
-            if ckpt["train_config"].get(k) != getattr(r.cfg, k):
+        for k, default in (("batch_size", None), ("seed", None), ("window", 0)):
+            if ckpt["train_config"].get(k, default) != getattr(r.cfg, k):
                 raise GraphMoGlowError(f"{last}: --resume with a different {k} would not continue the same run")
         if r.cfg.time_budget_min > 0 and ckpt["train_config"].get("time_budget_min") == r.cfg.time_budget_min:
             _set_steps(r, int(ckpt["train_config"]["steps"]))  # the length the budget fixed
@@ -331,7 +333,7 @@ def train(model_cfg: ModelConfig, train_cfg: TrainConfig, data_dir: str | Path, 
     _init_actnorm(r, world, rank)
     if r.is_main:
         r.run.mkdir(parents=True, exist_ok=True)
-    summary = data_summary(r.data, len(r.train_ds), len(r.val))
+    summary = data_summary(r.data, len(r.train_ds), len(r.val), r.cfg.window)
     budget_s = 60.0 * r.cfg.time_budget_min
     log = RunLog(r.run, r.is_main)
     last = r.run / "last.pt"
