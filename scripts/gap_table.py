@@ -12,7 +12,7 @@ windows' mean bone lengths) and the foot skate (cm/s); the ground truth's on the
 printed once per setting.  The spatio-temporal Gaussian uses the parameters chosen on
 validation by scripts/choose_baselines.py (frames t-8..t+8, ridge 1e-4 cm^2); time-delay PCA
 chooses its own on the validation split per joint setting (1 s gaps).  Writes JSON, prints
-markdown.
+markdown (`--show JSON` prints an earlier run's).
 
     python scripts/gap_table.py --data prepared/bandai_v2 --split test --every 2 \
         --checkpoint mg=mg-bandai2 --checkpoint stmg=stmg-bandai2 --out out/gap_table_test.json
@@ -77,9 +77,47 @@ def score(filled: np.ndarray, truth: np.ndarray, hidden: np.ndarray, skel, fps: 
             "skate_cm_s": skate}
 
 
+def render(meta: dict) -> str:
+    """Markdown: hidden-marker error per method, then bone RMSE / foot skate per method."""
+    rows = meta["rows"]
+    cols = []
+    for r in rows:
+        c = (r["method"], r["model"])
+        if c not in cols and r["method"] != "ground truth":
+            cols.append(c)
+    names = [m if mdl is None else f"{m} {mdl.upper()}" for m, mdl in cols]
+    settings = []
+    for r in rows:
+        if (r["joints"], r["kind"]) not in settings:
+            settings.append((r["joints"], r["kind"]))
+    cell = {(r["joints"], r["kind"], r["method"], r["model"]): r for r in rows}
+    out = [f"Hidden-marker error (cm), {meta['split']} split, {meta['n_windows']} windows; best per row in bold.", "",
+           "| setting | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    for j, k in settings:
+        vals = [cell.get((j, k, m, mdl)) for m, mdl in cols]
+        best = min((v["error_cm"] for v in vals if v), default=None)
+        txt = ["" if v is None else (f"**{v['error_cm']:.2f}**" if v["error_cm"] == best else f"{v['error_cm']:.2f}")
+               for v in vals]
+        out.append(f"| {j}, {k} | " + " | ".join(txt) + " |")
+    out += ["", "Bone-length RMSE (cm) / foot skate (cm/s) of the reconstructed frames (ground truth: 0 / its skate).", "",
+            "| setting | ground truth skate | " + " | ".join(names) + " |", "|---|---|" + "---|" * len(names)]
+    for j, k in settings:
+        gt = cell.get((j, k, "ground truth", None))
+        vals = [cell.get((j, k, m, mdl)) for m, mdl in cols]
+        txt = ["" if v is None else f"{v['bone_rmse_cm']:.2f} / {v['skate_cm_s']:.1f}" for v in vals]
+        out.append(f"| {j}, {k} | {gt['skate_cm_s']:.1f} | " + " | ".join(txt) + " |")
+    walls = {}
+    for r in rows:
+        if r["method"] != "ground truth":
+            walls.setdefault(" ".join(x for x in (r["method"], (r["model"] or "").upper()) if x), []).append(r["wall_s"])
+    out += ["", "Seconds per setting (median): " + ", ".join(f"{k} {np.median(v):.1f}" for k, v in walls.items())]
+    return "\n".join(out)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", required=True)
+    ap.add_argument("--show", metavar="JSON", help="print the markdown of an earlier run's JSON and exit")
+    ap.add_argument("--data")
     ap.add_argument("--split", default="test", choices=["val", "test"])
     ap.add_argument("--every", type=int, default=1, help="use every k-th window of the split")
     ap.add_argument("--checkpoint", action="append", default=[], help="MODEL=CKPT (repeatable)")
@@ -88,8 +126,13 @@ def main() -> int:
     ap.add_argument("--methods", default=",".join(BASELINE_METHODS) + ",fill,map")
     ap.add_argument("--samples", type=int, default=8)
     ap.add_argument("--seed", type=int, default=2, help="mask seed (2 = the test masks of choose_baselines)")
-    ap.add_argument("--out", required=True)
+    ap.add_argument("--out")
     a = ap.parse_args()
+    if a.show:
+        print(render(json.loads(Path(a.show).read_text())))
+        return 0
+    if not a.data or not a.out:
+        ap.error("--data and --out are required (or --show JSON)")
 
     data = load_prepared(a.data)
     skel, fps = data.skeleton, data.fps
@@ -109,6 +152,16 @@ def main() -> int:
     fitted = {b: make_filler(b, **fixed.get(b, {})).fit(train) for b in BASELINE_METHODS
               if (b in methods or b == "st_gaussian") and b != "td_pca"}
     rows: list[dict] = []
+    out = Path(a.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+
+    def save():  # after every setting, atomically: a stopped run keeps what it finished
+        meta = {"data": a.data, "split": a.split, "every": a.every, "n_windows": n, "seed": a.seed,
+                "models": {k: {"checkpoint": c, "step": models[k][1]} for k, c in
+                           (i.partition("=")[::2] for i in a.checkpoint)},
+                "torch_threads": torch.get_num_threads(), "rows": rows}
+        out.with_suffix(".tmp").write_text(json.dumps(meta, indent=1))
+        os.replace(out.with_suffix(".tmp"), out)
 
     def add(kind, joints, method, model_name, res, wall):
         rows.append({"kind": kind, "joints": joints, "method": method, "model": model_name, **res, "wall_s": wall})
@@ -145,14 +198,8 @@ def main() -> int:
                     cfg = MapConfig(steps=DEFAULT_STEPS[model.config.model])
                     filled, _ = map_impute(model, truth, hidden, start, cfg)
                     add(kind, joints, "map", name, score(filled, truth, hidden, skel, fps), time.perf_counter() - t0)
-    meta = {"data": a.data, "split": a.split, "every": a.every, "n_windows": n, "seed": a.seed,
-            "models": {k: {"checkpoint": c, "step": models[k][1]} for k, c in
-                       (i.partition("=")[::2] for i in a.checkpoint)},
-            "torch_threads": torch.get_num_threads(), "rows": rows}
-    out = Path(a.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.with_suffix(".tmp").write_text(json.dumps(meta, indent=1))
-    os.replace(out.with_suffix(".tmp"), out)
+            save()
+    print(render(json.loads(out.read_text())))
     return 0
 
 

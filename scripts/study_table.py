@@ -1,7 +1,7 @@
 """The quality-per-CPU-minute table and plots of issue 9, from the runs under out/study.
 
-Reads each RUN/eval_val.json (scripts/study_eval.sh) and RUN/last.pt (configs, steps, wall
-time); prints a markdown table (one row per run: what differs from the cpu preset, steps,
+Reads each RUN/eval_val.json (scripts/study_eval.sh) and RUN/best.pt (the evaluated checkpoint:
+configs, steps, wall time); prints a markdown table (one row per run: what differs from round 2's recipe, steps,
 training minutes, val NLL, footstep v95 / robust v95, foot skate, bone RMSE) and, with
 --plots DIR, writes DIR/study_quality_vs_minutes.png (each metric against training minutes)
 and DIR/study_val_nll_curves.png (val NLL against wall time, from RUN/log.csv).
@@ -23,25 +23,27 @@ from graphmoglow.config import resolve_config
 
 
 def describe(ck: dict) -> str:
-    """What this run's configs change relative to the cpu preset of its model."""
-    mc, tc = resolve_config(ck["model_config"]["model"], "cpu")
-    base = {**asdict(mc), **asdict(tc)}
+    """What a run changes relative to the recipe the study varies: round 2's cpu recipe (80-frame
+    windows, history dropout 0.3, Noam, time reversal on), which the `long` preset keeps.
+    `mask_fill` is left out: it plays no part with a complete history."""
+    mc, tc = resolve_config(ck["model_config"]["model"], "long")
+    base = {**asdict(mc), **asdict(tc), "window": 80}
     run = {**ck["model_config"], **ck["train_config"]}
-    skip = {"preset", "steps", "time_budget_min", "eval_every", "ckpt_every", "log_every"}
+    run["window"] = ck["train_config"].get("window") or ck["data"]["window"]
+    skip = {"preset", "steps", "time_budget_min", "eval_every", "ckpt_every", "log_every", "val_windows",
+            "mask_fill"}
     diff = [f"{k}={run[k]}" for k in run if k not in skip and k in base and run[k] != base[k]]
-    if ck.get("data", {}).get("window", 80) != 80:
-        diff.append(f"window={ck['data']['window']}")
-    return ", ".join(diff) or "cpu preset"
+    return ", ".join(diff) or "round-2 recipe"
 
 
 def load(run: Path, split: str) -> dict | None:
     ev = run / f"eval_{split}.json"
-    if not ev.exists() or not (run / "last.pt").exists():
+    if not ev.exists() or not (run / "best.pt").exists():
         return None
-    ck = torch.load(run / "last.pt", map_location="cpu", weights_only=False)
+    ck = torch.load(run / "best.pt", map_location="cpu", weights_only=False)  # the one evaluated
     e = json.loads(ev.read_text())
     gen = next(r for r in e["runs"] if r.get("temperature") == 1.0)["all"]
-    return {"run": run.name, "model": ck["model_config"]["model"], "what": describe(ck),
+    return {"run": run.name if run.parent.name == "study" else f"{run.parent.name}/{run.name}", "model": ck["model_config"]["model"], "what": describe(ck),
             "seed": ck["train_config"]["seed"], "steps": ck["step"], "minutes": ck["wall_s"] / 60,
             "nll": e["nll_nats_per_dim"], **gen}
 
@@ -59,7 +61,7 @@ def main() -> None:
     gt = rows[0]
     print(f"Ground truth ({a.split}): v95 {gt['gt_v95']:.1f}, robust v95 {gt['gt_v95_robust']:.1f}, "
           f"skate {gt['gt_skate_cm_s']:.1f} cm/s, bone RMSE 0\n")
-    print("| run | model | differs from the cpu preset | seed | steps | train min | val NLL | v95 | robust v95 | skate cm/s | bone RMSE cm |")
+    print("| run | model | differs from the round-2 recipe | seed | steps | train min | val NLL | v95 | robust v95 | skate cm/s | bone RMSE cm |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['run']} | {r['model'].upper()} | {r['what']} | {r['seed']} | {r['steps']} | {r['minutes']:.1f} | "

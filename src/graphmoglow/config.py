@@ -89,18 +89,22 @@ class TrainConfig:
 #: (history dropout 0.95 = MoGlow's locomotion configuration).  ``cpu``: see docs below.
 TRAINING_PRESETS: dict[str, tuple[dict, dict]] = {
     "paper": ({}, {}),
-    # cpu: sized from timing runs on the shared 2-core machine (benchmarks/bench_train.py,
-    # batch 32, 70 targets; STMG keeps one ST-GCN block).  History dropout 0.3 instead of
-    # MoGlow's 0.7: at 1000 steps it gave val NLL -0.321 vs -0.112 (MG) and -0.246 vs 0.089
-    # (STMG), with less foot sliding (issue 9's measurements, one seed each).
+    # cpu: the best a model reached in 30 minutes on one thread of the shared 2-core machine
+    # (docs/RESULTS.md, round 3's study on the validation split): round 2's architecture
+    # (sized from benchmarks/bench_train.py: batch 32, K = 8, one ST-GCN block) with
+    # 40-frame training windows (twice the steps per minute, and the clips too short for 80
+    # frames), a cosine schedule sized to the budget, history dropout 0.3 (0.5 / 0.7 / 0.95
+    # were worse at every step count) and time reversal on (off was better for generation,
+    # but the reverse pass of reconstruction needs it).
     "cpu": (
         {"flow_steps": 8, "hidden": 128, "gcn_features": 8, "stgcn_features": 8, "stgcn_layers": 1,
          "history_dropout": 0.3},
-        {"steps": 1000, "batch_size": 32, "warmup": 100, "eval_every": 100, "ckpt_every": 50,
-         "log_every": 10, "val_windows": 256},
+        {"steps": 100_000, "time_budget_min": 30.0, "schedule": "cosine", "window": 40, "batch_size": 32,
+         "warmup": 100, "eval_every": 250, "ckpt_every": 50, "log_every": 10, "val_windows": 256},
     ),
-    # long: the cpu architecture and recipe trained for a wall-clock budget (<= 2 h on one
-    # thread), the length fixed by the time budget (docs/RESULTS.md, "Presets").
+    # long: round 2's recipe (80-frame windows, Noam) trained for a wall-clock budget (<= 2 h
+    # on one thread): the recipe of the shipped models; round 3's study suggests the cpu
+    # recipe would do better here too, not yet measured at this length.
     "long": (
         {"flow_steps": 8, "hidden": 128, "gcn_features": 8, "stgcn_features": 8, "stgcn_layers": 1,
          "history_dropout": 0.3},
