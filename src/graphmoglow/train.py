@@ -52,7 +52,11 @@ from .data import PreparedData, WindowBatches, WindowDataset, augment, load_prep
 from .errors import GraphMoGlowError, InputFileError
 from .models import MODELS, ModelConfig, MotionFlow, build_model
 
-#: steps timed before a time budget fixes the run's length
+#: steps timed before a time budget fixes the run's length (after BUDGET_WARMUP_STEPS untimed
+#: ones: the first steps build kernels and allocator pools and run slower); the length is
+#: fixed again once, at a quarter of it, from the speed so far (validation and checkpoints
+#: included), so a step-sized schedule ends with the budget.
+BUDGET_WARMUP_STEPS = 10
 BUDGET_PROBE_STEPS = 30
 
 
@@ -343,6 +347,7 @@ def train(model_cfg: ModelConfig, train_cfg: TrainConfig, data_dir: str | Path, 
 
         bar = tqdm(total=r.cfg.steps, initial=r.start, desc=f"train {model_cfg.model}", dynamic_ncols=True)
     t0 = time.perf_counter()
+    t_probe, refix = t0, -1
     t_rate, s_rate = t0, r.start
     done = r.start
     try:
@@ -363,11 +368,19 @@ def train(model_cfg: ModelConfig, train_cfg: TrainConfig, data_dir: str | Path, 
             done = step = step + 1
             now = time.perf_counter()
             wall = r.wall_prev + now - t0
-            if budget_s > 0 and r.cfg.schedule != "noam" and not resume and done == r.start + BUDGET_PROBE_STEPS:
+            if done == r.start + BUDGET_WARMUP_STEPS:
+                t_probe = now
+            if budget_s > 0 and r.cfg.schedule != "noam" and not resume:
                 # A schedule sized to the run needs its length; Noam's does not, so a Noam run
                 # simply trains until the budget (or `steps`) runs out.
-                per_step = (now - t0) / BUDGET_PROBE_STEPS * 1.05  # 5 %: validation and checkpoints
-                _set_steps(r, max(done, int(budget_s / per_step)))
+                probe_end = r.start + BUDGET_WARMUP_STEPS + BUDGET_PROBE_STEPS
+                if done == probe_end:
+                    per_step = (now - t_probe) / BUDGET_PROBE_STEPS * 1.05  # 5 %: validation, checkpoints
+                    _set_steps(r, max(done, int((budget_s - (wall - r.wall_prev)) / per_step) + done))
+                    refix = max(done + 1, r.cfg.steps // 4)
+                elif done > probe_end and done == refix:
+                    per_step = (now - t_probe) / (done - r.start - BUDGET_WARMUP_STEPS)
+                    _set_steps(r, max(done, int((budget_s - wall) / per_step) + done))
                 if bar is not None:
                     bar.total = r.cfg.steps
             out_of_time = budget_s > 0 and wall >= budget_s
