@@ -168,12 +168,13 @@ def main() -> int:
         print(f"{kind:15s} {joints:20s} {method:12s} {model_name or '':5s} err {res['error_cm']:.3f} "
               f"bone {res['bone_rmse_cm']:.3f} skate {res['skate_cm_s']:.1f} ({wall:.0f} s)", flush=True)
 
+    td = {}
     for joints in a.joints.split(","):
-        td = None
         if "td_pca" in methods:
             val_mask = build_mask("gap1", joints, len(val), val.shape[1], m, 10, skel, fps, a.seed - 1)
-            td = make_filler("td_pca").fit(train, val, val_mask)
-        for kind in a.kinds.split(","):
+            td[joints] = make_filler("td_pca").fit(train, val, val_mask)
+    for kind in a.kinds.split(","):  # kinds outermost: a stopped run has every joint setting of a kind
+        for joints in a.joints.split(","):
             hidden = build_mask(kind, joints, n, t_len, m, 10, skel, fps, a.seed)
             rows.append({"kind": kind, "joints": joints, "method": "ground truth", "model": None,
                          **score(truth, truth, hidden, skel, fps), "wall_s": 0.0})
@@ -181,7 +182,7 @@ def main() -> int:
             for method in BASELINE_METHODS:
                 if method not in methods and not (method == "st_gaussian" and "map" in methods):
                     continue
-                filler = td if method == "td_pca" else fitted[method]
+                filler = td[joints] if method == "td_pca" else fitted[method]
                 t0 = time.perf_counter()
                 filled = filler.fill(truth, hidden)
                 if method == "st_gaussian":

@@ -84,7 +84,8 @@ def main() -> None:
                 ax.annotate(r["run"], (r["minutes"], r[k]), fontsize=6, alpha=0.8)
             if k in ("v95", "skate_cm_s"):
                 ax.axhline(gt[f"gt_{k}"], color="k", lw=0.8, ls="--", label="real motion")
-            ax.set_xlabel("training minutes (one thread)")
+            ax.set_xscale("log")
+            ax.set_xlabel("training minutes (one thread, log scale)")
             ax.set_title(label)
         for m, c in colours.items():
             axes[0].scatter([], [], color=c, label=m.upper())
@@ -98,9 +99,11 @@ def main() -> None:
                 continue
             pts = [(float(r["wall_s"]) / 60, float(r["val_nll"])) for r in csv.DictReader(open(log)) if r["val_nll"]]
             if pts:
-                ax.plot(*zip(*pts), lw=1, label=Path(p).name)
-        ax.set_xlabel("training minutes (one thread)")
-        ax.set_ylabel("val NLL (nats/dim, 256 windows)")
+                name = Path(p).name if Path(p).parent.name == "study" else f"{Path(p).parent.name}/{Path(p).name}"
+                ax.plot(*zip(*pts), lw=1, label=name)
+        ax.set_xscale("log")
+        ax.set_xlabel("training minutes (one thread, log scale)")
+        ax.set_ylabel("val NLL logged in training (nats/dim)")
         ax.set_ylim(top=1.0)
         ax.legend(fontsize=6, ncol=2)
         fig.tight_layout()
