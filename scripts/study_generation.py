@@ -26,6 +26,7 @@ from graphmoglow.checkpoint import load_checkpoint
 from graphmoglow.data import load_prepared
 from graphmoglow.evaluate import evaluate_sequences
 from graphmoglow.masks import parse_mask
+from graphmoglow.metrics.bones import bone_lengths, reference_lengths
 from graphmoglow.models import build_model
 from graphmoglow.sampling import cut_seeds, generate
 
@@ -36,11 +37,21 @@ def summary(metrics: dict) -> dict:
             "skate_cm_s": metrics["foot_skating"]["mean_speed_cm_s"], "bone_rmse_cm": metrics["bones"]["rmse_cm"]}
 
 
+def per_sequence_bone_rmse(gen: np.ndarray, ref: np.ndarray, skel) -> np.ndarray:
+    """(N,) bone-length RMSE (cm) of each generated sequence against the real clips' mean lengths."""
+    target = reference_lengths(ref, skel)
+    return np.array([np.sqrt(np.mean((bone_lengths(g, skel) - target) ** 2)) for g in gen])
+
+
 def score(clips: np.ndarray, truth: np.ndarray, frames: slice, skel, fps: float) -> dict:
     gen = clips[:, frames]
     ref = truth[:, frames]
     m = evaluate_sequences(ref, gen, skel, fps)
     out = summary(m)
+    # The pooled bone RMSE is dominated by the few sequences whose limbs fly apart; say how
+    # many (per-sequence RMSE > 3 cm) and what a typical sequence does (the median).
+    per_seq = per_sequence_bone_rmse(gen, ref, skel)
+    out.update(bone_rmse_median_seq_cm=float(np.median(per_seq)), diverged_frac=float(np.mean(per_seq > 3.0)))
     ref_s = summary({"footsteps": m["reference"]["footsteps"], "foot_skating": m["reference"]["foot_skating"],
                      "bones": m["reference"]["bones"]})
     out.update({f"gt_{k}": v for k, v in ref_s.items()})

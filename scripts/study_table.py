@@ -24,15 +24,17 @@ from graphmoglow.config import resolve_config
 
 def describe(ck: dict) -> str:
     """What a run changes relative to the recipe the study varies: round 2's cpu recipe (80-frame
-    windows, history dropout 0.3, Noam, time reversal on), which the `long` preset keeps.
-    `mask_fill` is left out: it plays no part with a complete history."""
-    mc, tc = resolve_config(ck["model_config"]["model"], "long")
+    windows, history dropout 0.3, Noam, time reversal on) = the `long` preset with Noam and the
+    data's window.  `mask_fill` is left out: it plays no part with a complete history."""
+    mc, tc = resolve_config(ck["model_config"]["model"], "long", sets=["schedule=noam", "window=0"])
     base = {**asdict(mc), **asdict(tc), "window": 80}
     run = {**ck["model_config"], **ck["train_config"]}
     run["window"] = ck["train_config"].get("window") or ck["data"]["window"]
     skip = {"preset", "steps", "time_budget_min", "eval_every", "ckpt_every", "log_every", "val_windows",
-            "mask_fill"}
+            "mask_fill", "window"}
     diff = [f"{k}={run[k]}" for k in run if k not in skip and k in base and run[k] != base[k]]
+    if run["window"] != 80:
+        diff.append(f"window={run['window']}")
     return ", ".join(diff) or "round-2 recipe"
 
 
@@ -61,11 +63,12 @@ def main() -> None:
     gt = rows[0]
     print(f"Ground truth ({a.split}): v95 {gt['gt_v95']:.1f}, robust v95 {gt['gt_v95_robust']:.1f}, "
           f"skate {gt['gt_skate_cm_s']:.1f} cm/s, bone RMSE 0\n")
-    print("| run | model | differs from the round-2 recipe | seed | steps | train min | val NLL | v95 | robust v95 | skate cm/s | bone RMSE cm |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| run | model | differs from the round-2 recipe | seed | steps | train min | val NLL | v95 | robust v95 | skate cm/s | bone RMSE cm | per-sequence median | diverged |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['run']} | {r['model'].upper()} | {r['what']} | {r['seed']} | {r['steps']} | {r['minutes']:.1f} | "
-              f"{r['nll']:.3f} | {r['v95']:.1f} | {r['v95_robust']:.1f} | {r['skate_cm_s']:.1f} | {r['bone_rmse_cm']:.2f} |")
+              f"{r['nll']:.3f} | {r['v95']:.1f} | {r['v95_robust']:.1f} | {r['skate_cm_s']:.1f} | {r['bone_rmse_cm']:.2f} | "
+              f"{r.get('bone_rmse_median_seq_cm', float('nan')):.2f} | {100 * r.get('diverged_frac', float('nan')):.0f} % |")
     if a.plots:
         import matplotlib
 

@@ -102,14 +102,16 @@ TRAINING_PRESETS: dict[str, tuple[dict, dict]] = {
         {"steps": 100_000, "time_budget_min": 30.0, "schedule": "cosine", "window": 40, "batch_size": 32,
          "warmup": 100, "eval_every": 250, "ckpt_every": 50, "log_every": 10, "val_windows": 256},
     ),
-    # long: round 2's recipe (80-frame windows, Noam) trained for a wall-clock budget (<= 2 h
-    # on one thread): the recipe of the shipped models; round 3's study suggests the cpu
-    # recipe would do better here too, not yet measured at this length.
+    # long: the cpu recipe for a 115-minute budget (<= 2 h on one thread).  Round 3 measured
+    # the cpu recipe at 30 minutes beating round 2's recipe at 98 (val NLL -1.10 vs -0.66
+    # for STMG, footsteps closer to the real motion); this length of it is not yet measured.
+    # The shipped models are round 2's recipe (80-frame windows, Noam): `--set window=0
+    # --set schedule=noam` with this preset retrains them.
     "long": (
         {"flow_steps": 8, "hidden": 128, "gcn_features": 8, "stgcn_features": 8, "stgcn_layers": 1,
          "history_dropout": 0.3},
-        {"steps": 100_000, "time_budget_min": 115.0, "batch_size": 32, "warmup": 100, "eval_every": 250,
-         "ckpt_every": 50, "log_every": 10, "val_windows": 256},
+        {"steps": 100_000, "time_budget_min": 115.0, "schedule": "cosine", "window": 40, "batch_size": 32,
+         "warmup": 100, "eval_every": 250, "ckpt_every": 50, "log_every": 10, "val_windows": 256},
     ),
     "tiny": (
         {"flow_steps": 2, "hidden": 8, "gcn_features": 3, "gcn_layers": 1, "stgcn_features": 3,
