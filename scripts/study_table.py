@@ -68,7 +68,7 @@ def main() -> None:
     for r in rows:
         print(f"| {r['run']} | {r['model'].upper()} | {r['what']} | {r['seed']} | {r['steps']} | {r['minutes']:.1f} | "
               f"{r['nll']:.3f} | {r['v95']:.1f} | {r['v95_robust']:.1f} | {r['skate_cm_s']:.1f} | {r['bone_rmse_cm']:.2f} | "
-              f"{r.get('bone_rmse_median_seq_cm', float('nan')):.2f} | {100 * r.get('diverged_frac', float('nan')):.0f} % |")
+              + (f"{r['bone_rmse_median_seq_cm']:.2f} | {100 * r['diverged_frac']:.0f} % |" if "diverged_frac" in r else "- | - |"))
     if a.plots:
         import matplotlib
 

@@ -194,3 +194,12 @@ def test_shorter_training_window_cuts_the_same_clips_and_keeps_validation(data, 
     _run("stmg", data, tmp_path / "w12", 6, resume=True, window=12)
     with pytest.raises(GraphMoGlowError, match="more than history"):
         resolve_config("mg", "tiny", sets=["window=10"])
+
+
+def test_a_budget_never_lengthens_a_run(data, tmp_path):
+    # The cpu preset pairs a cosine schedule with a 30-minute budget; asking it for 45 steps
+    # (past the 40 the budget times) must train 45, not what would fit in 30 minutes.
+    mc, tc = resolve_config("mg", "tiny", sets=["schedule=cosine", "time_budget_min=30", "eval_every=100"], steps=45)
+    out = train(mc, tc, data, tmp_path / "run", device="cpu", progress=False)
+    assert out["step"] == 45
+    assert torch.load(tmp_path / "run" / "last.pt", weights_only=True)["train_config"]["steps"] == 45

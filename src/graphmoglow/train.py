@@ -347,7 +347,7 @@ def train(model_cfg: ModelConfig, train_cfg: TrainConfig, data_dir: str | Path, 
 
         bar = tqdm(total=r.cfg.steps, initial=r.start, desc=f"train {model_cfg.model}", dynamic_ncols=True)
     t0 = time.perf_counter()
-    t_probe, refix = t0, -1
+    t_probe, refix, asked = t0, -1, r.cfg.steps  # a budget may shorten the run, never lengthen it
     t_rate, s_rate = t0, r.start
     done = r.start
     try:
@@ -376,11 +376,12 @@ def train(model_cfg: ModelConfig, train_cfg: TrainConfig, data_dir: str | Path, 
                 probe_end = r.start + BUDGET_WARMUP_STEPS + BUDGET_PROBE_STEPS
                 if done == probe_end:
                     per_step = (now - t_probe) / BUDGET_PROBE_STEPS * 1.05  # 5 %: validation, checkpoints
-                    _set_steps(r, max(done, int((budget_s - (wall - r.wall_prev)) / per_step) + done))
+                    fit = int((budget_s - (wall - r.wall_prev)) / per_step) + done
+                    _set_steps(r, max(done, min(asked, fit)))
                     refix = max(done + 1, r.cfg.steps // 4)
                 elif done > probe_end and done == refix:
                     per_step = (now - t_probe) / (done - r.start - BUDGET_WARMUP_STEPS)
-                    _set_steps(r, max(done, int((budget_s - wall) / per_step) + done))
+                    _set_steps(r, max(done, min(asked, int((budget_s - wall) / per_step) + done)))
                 if bar is not None:
                     bar.total = r.cfg.steps
             out_of_time = budget_s > 0 and wall >= budget_s
