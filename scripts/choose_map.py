@@ -32,7 +32,10 @@ SETTINGS = ("right_arm", "left_leg", "right_arm+left_leg", "random4")
 
 
 def masks_for(kind: str, spec: str, n: int, t_len: int, m: int, h: int, skel, fps: float, seed: int) -> np.ndarray:
-    """'paper': hidden in the first H frames; 'gapS': a gap of S seconds centred in the window."""
+    """'paper': hidden in the first H frames; 'gapS': a gap of S seconds centred in the window;
+    'random:RATE:MEANLEN': random dropouts (``--gaps`` syntax).  Also used by gap_table.py."""
+    if kind.startswith("random"):
+        return parse_mask(spec, skel, gaps=kind).build(n, t_len, m, seed=seed)
     setting = parse_mask(spec, skel)
     if kind == "paper":
         return setting.build(n, t_len, m, seed=seed, default_span=(0, h))

@@ -34,26 +34,16 @@ from graphmoglow.baselines import make_filler
 from graphmoglow.checkpoint import load_checkpoint, resolve_checkpoint
 from graphmoglow.data import load_prepared
 from graphmoglow.impute import DEFAULT_STEPS, MapConfig, map_impute
-from graphmoglow.masks import parse_mask
 from graphmoglow.metrics.bones import bone_analysis
 from graphmoglow.metrics.errors import hidden_marker_error
 from graphmoglow.metrics.footsteps import foot_skating
 from graphmoglow.reconstruct import reconstruct
 
+from choose_map import masks_for  # scripts/ is on sys.path when this runs as a script
+
 JOINTS = ("right_arm", "left_leg", "right_arm+left_leg", "random4")
 KINDS = ("paper", "gap0.25", "gap0.5", "gap1", "gap2", "random:0.02:10")
 BASELINE_METHODS = ("linear", "cubic", "pca", "gaussian", "st_gaussian", "td_pca")
-
-
-def build_mask(kind: str, joints: str, n: int, t_len: int, m: int, h: int, skel, fps: float, seed: int) -> np.ndarray:
-    if kind.startswith("random"):
-        return parse_mask(joints, skel, gaps=kind).build(n, t_len, m, seed=seed)
-    setting = parse_mask(joints, skel)
-    if kind == "paper":
-        return setting.build(n, t_len, m, seed=seed, default_span=(0, h))
-    length = int(round(float(kind[3:]) * fps))
-    a = (t_len - length) // 2
-    return setting.build(n, t_len, m, seed=seed, default_span=(a, a + length))
 
 
 def crops(clips: np.ndarray, hidden: np.ndarray) -> list[np.ndarray]:
@@ -171,11 +161,11 @@ def main() -> int:
     td = {}
     for joints in a.joints.split(","):
         if "td_pca" in methods:
-            val_mask = build_mask("gap1", joints, len(val), val.shape[1], m, 10, skel, fps, a.seed - 1)
+            val_mask = masks_for("gap1", joints, len(val), val.shape[1], m, 10, skel, fps, a.seed - 1)
             td[joints] = make_filler("td_pca").fit(train, val, val_mask)
     for kind in a.kinds.split(","):  # kinds outermost: a stopped run has every joint setting of a kind
         for joints in a.joints.split(","):
-            hidden = build_mask(kind, joints, n, t_len, m, 10, skel, fps, a.seed)
+            hidden = masks_for(kind, joints, n, t_len, m, 10, skel, fps, a.seed)
             rows.append({"kind": kind, "joints": joints, "method": "ground truth", "model": None,
                          **score(truth, truth, hidden, skel, fps), "wall_s": 0.0})
             start = None

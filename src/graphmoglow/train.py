@@ -370,18 +370,18 @@ def train(model_cfg: ModelConfig, train_cfg: TrainConfig, data_dir: str | Path, 
             wall = r.wall_prev + now - t0
             if done == r.start + BUDGET_WARMUP_STEPS:
                 t_probe = now
-            if budget_s > 0 and r.cfg.schedule != "noam" and not resume:
+            probe_end = r.start + BUDGET_WARMUP_STEPS + BUDGET_PROBE_STEPS
+            if budget_s > 0 and r.cfg.schedule != "noam" and not resume and done in (probe_end, refix):
                 # A schedule sized to the run needs its length; Noam's does not, so a Noam run
-                # simply trains until the budget (or `steps`) runs out.
-                probe_end = r.start + BUDGET_WARMUP_STEPS + BUDGET_PROBE_STEPS
+                # simply trains until the budget (or `steps`) runs out.  The first estimate
+                # adds 5 % for the validation and checkpoints its probe did not see; the
+                # second, at a quarter of the run, has seen them.
+                per_step = (now - t_probe) / (done - r.start - BUDGET_WARMUP_STEPS)
                 if done == probe_end:
-                    per_step = (now - t_probe) / BUDGET_PROBE_STEPS * 1.05  # 5 %: validation, checkpoints
-                    fit = int((budget_s - (wall - r.wall_prev)) / per_step) + done
-                    _set_steps(r, max(done, min(asked, fit)))
+                    per_step *= 1.05
+                _set_steps(r, max(done, min(asked, int((budget_s - wall) / per_step) + done)))
+                if done == probe_end:
                     refix = max(done + 1, r.cfg.steps // 4)
-                elif done > probe_end and done == refix:
-                    per_step = (now - t_probe) / (done - r.start - BUDGET_WARMUP_STEPS)
-                    _set_steps(r, max(done, min(asked, int((budget_s - wall) / per_step) + done)))
                 if bar is not None:
                     bar.total = r.cfg.steps
             out_of_time = budget_s > 0 and wall >= budget_s
