@@ -56,8 +56,9 @@ def main() -> int:
                     help="baseline filler the optimisation starts from, NAME[:key=value,...]")
     ap.add_argument("--lr", default="0.1,0.3", help="Adam step sizes (cm)")
     ap.add_argument("--directions", default="both")
-    ap.add_argument("--anchor", type=float, default=0.0)
-    ap.add_argument("--bone", type=float, default=0.0)
+    ap.add_argument("--objective", default="joint", help="joint and/or local, comma-separated")
+    ap.add_argument("--anchor", default="0", help="weights of |X - start|^2 (nats/cm^2), comma-separated")
+    ap.add_argument("--bone", default="0", help="weights of the bone-length prior (nats/cm^2), comma-separated")
     ap.add_argument("--budgets", default="10,20,40,60")
     ap.add_argument("--bf16", action="store_true")
     ap.add_argument("--seed", type=int, default=0)
@@ -80,21 +81,23 @@ def main() -> int:
             hidden = masks_for(kind, spec, n, t_len, m, h, skel, fps, args.seed)
             start = start_filler.fill(clips, hidden)
             base = hidden_marker_error(start, clips, hidden)["mean_cm"]
-            for lr in (float(x) for x in args.lr.split(",")):
-                for directions in args.directions.split(","):
-                    cfg = MapConfig(steps=max(budgets), lr=lr, directions=directions, anchor=args.anchor,
-                                    bone=args.bone, tol=-1.0, bf16=args.bf16)
-                    t0 = time.perf_counter()
-                    out, rep = map_impute(model, clips, hidden, start, cfg, record=tuple(b - 1 for b in budgets))
-                    wall = time.perf_counter() - t0
-                    errs = {b: hidden_marker_error(rep.snapshots[b - 1], clips, hidden)["mean_cm"] for b in budgets}
-                    row = {"kind": kind, "setting": spec, "start": args.start, "start_cm": base, "lr": lr,
-                           "directions": directions, "anchor": args.anchor, "bone": args.bone,
-                           "error_cm_by_steps": errs, "wall_s": wall, "n_windows": n,
-                           "objective_gain_nats": float(np.mean(rep.final_objective - rep.start_objective))}
-                    rows.append(row)
-                    print(f"{kind:7s} {spec:20s} start {base:.3f} | lr {lr:<4} {directions:7s} | "
-                          + " ".join(f"{b}:{e:.3f}" for b, e in errs.items()) + f" | {wall:.0f} s", flush=True)
+            grid = [(float(lr), dirs, ob, float(an), float(bo)) for lr in args.lr.split(",")
+                    for dirs in args.directions.split(",") for ob in args.objective.split(",")
+                    for an in args.anchor.split(",") for bo in args.bone.split(",")]
+            for lr, directions, objective, anchor, bone in grid:
+                cfg = MapConfig(steps=max(budgets), lr=lr, directions=directions, objective=objective, anchor=anchor,
+                                bone=bone, tol=-1.0, bf16=args.bf16)
+                t0 = time.perf_counter()
+                out, rep = map_impute(model, clips, hidden, start, cfg, record=tuple(b - 1 for b in budgets))
+                wall = time.perf_counter() - t0
+                errs = {b: hidden_marker_error(rep.snapshots[b - 1], clips, hidden)["mean_cm"] for b in budgets}
+                row = {"kind": kind, "setting": spec, "start": args.start, "start_cm": base, "lr": lr,
+                       "directions": directions, "objective": objective, "anchor": anchor, "bone": bone,
+                       "error_cm_by_steps": errs, "wall_s": wall, "n_windows": n,
+                       "objective_gain_nats": float(np.mean(rep.final_objective - rep.start_objective))}
+                rows.append(row)
+                print(f"{kind:7s} {spec:20s} start {base:.3f} | lr {lr:<4} {directions:7s} {objective:5s} a {anchor:<5g} b {bone:<5g} | "
+                      + " ".join(f"{b}:{e:.3f}" for b, e in errs.items()) + f" | {wall:.0f} s", flush=True)
     meta = {"checkpoint": str(Path(args.checkpoint).resolve()), "step": info["step"], "split": args.split,
             "every": args.every, "torch_threads": torch.get_num_threads(), "rows": rows}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)

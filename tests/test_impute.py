@@ -84,3 +84,35 @@ def test_map_bad_input_and_nothing_hidden():
         map_impute(model, clips, hidden, start, MapConfig(directions="sideways"))
     out, _ = map_impute(model, clips, np.zeros_like(hidden), start)
     assert np.array_equal(out, clips)
+
+
+def test_history_from_defaults_to_the_clips_and_only_feeds_the_conditioning():
+    model, data = tiny_model("stmg")
+    x = torch.from_numpy(data[:2].astype(np.float32))
+    with torch.no_grad():
+        ref = model.log_prob(x)
+        np.testing.assert_array_equal(model.log_prob(x, history_from=x.clone()).numpy(), ref.numpy())
+        other = x.clone()
+        other[:, model.history :] += 5.0  # frames >= H are scored from x, conditioned on `other`
+        assert not torch.allclose(model.log_prob(x, history_from=other), ref)
+    with pytest.raises(GraphMoGlowError, match="history_from"):
+        model.log_prob(x, history_from=x[:, :-1])
+
+
+@pytest.mark.parametrize("kind", ["mg", "stmg"])
+def test_local_objective_scores_a_hidden_entry_only_as_a_frame(kind):
+    # Hidden only in the first H frames, forward direction: those frames are conditioning only,
+    # so the local objective has no gradient there (the start comes back), the joint one moves them.
+    model, data = tiny_model(kind)
+    clips, hidden, start = _take(model, data, hide_frames=slice(0, model.history))
+    local, rep = map_impute(model, clips, hidden, start, MapConfig(steps=5, directions="forward", objective="local"))
+    assert np.array_equal(split(local)[0][hidden], split(start)[0][hidden])
+    np.testing.assert_array_equal(rep.final_objective, rep.start_objective)
+    joint, _ = map_impute(model, clips, hidden, start, MapConfig(steps=5, directions="forward", objective="joint"))
+    assert not np.array_equal(split(joint)[0][hidden], split(start)[0][hidden])
+    # With the reverse direction the same frames are scored, and the local objective moves them.
+    both, rep = map_impute(model, clips, hidden, start, MapConfig(steps=5, objective="local"))
+    assert not np.array_equal(split(both)[0][hidden], split(start)[0][hidden])
+    assert (rep.final_objective > rep.start_objective).all()
+    with pytest.raises(GraphMoGlowError, match="objective"):
+        MapConfig(objective="greedy").validate()

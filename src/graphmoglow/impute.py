@@ -38,6 +38,7 @@ from .errors import GraphMoGlowError
 from .features import n_joints_of, reverse, split
 
 DIRECTIONS = ("forward", "both")
+OBJECTIVES = ("joint", "local")
 
 #: Default Adam iterations per model, chosen on the Bandai validation split (docs/RESULTS.md):
 #: for MG, 10 steps of 0.1 cm improved all 11 validation settings over their start (paper
@@ -55,6 +56,10 @@ class MapConfig:
         steps: Adam iterations at most.
         lr: Adam's step size (cm).
         directions: "forward" or "both" (forward + time-reversed likelihood).
+        objective: "joint" (the take's exact log-likelihood: a hidden entry is scored where it
+            is a frame and where it conditions later frames) or "local" (the conditioning is
+            held fixed at each iterate, so a hidden entry is scored only as a frame: by the
+            forward model given its past and, with "both", the reverse model given its future).
         anchor: weight (nats per cm^2) of |X - start|^2.
         bone: weight (nats per cm^2) of the squared bone-length deviations.
         tol: early stop when no take's objective improved by more than `tol` nats per hidden
@@ -68,6 +73,7 @@ class MapConfig:
     steps: int = 60
     lr: float = 0.1
     directions: str = "both"
+    objective: str = "joint"
     anchor: float = 0.0
     bone: float = 0.0
     tol: float = 1e-4
@@ -79,6 +85,8 @@ class MapConfig:
     def validate(self) -> None:
         if self.directions not in DIRECTIONS:
             raise GraphMoGlowError(f"map directions must be one of {', '.join(DIRECTIONS)}, got {self.directions!r}")
+        if self.objective not in OBJECTIVES:
+            raise GraphMoGlowError(f"map objective must be one of {', '.join(OBJECTIVES)}, got {self.objective!r}")
         if self.steps < 0 or self.lr <= 0 or self.batch_size < 1 or self.patience < 1:
             raise GraphMoGlowError("map needs steps >= 0, lr > 0, batch_size >= 1, patience >= 1")
         if self.anchor < 0 or self.bone < 0:
@@ -224,9 +232,12 @@ def _optimise(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndarr
     def objective(p: torch.Tensor) -> torch.Tensor:
         pose = torch.where(mask, p, obs)
         flat = pose.reshape(b, length, 3 * m)
-        total = model.log_prob(torch.cat([flat, control], dim=-1)).sum(dim=1)
+        fwd = torch.cat([flat, control], dim=-1)
+        past = fwd.detach() if cfg.objective == "local" else None
+        total = model.log_prob(fwd, history_from=past).sum(dim=1)
         if rev_control is not None:
-            total = total + model.log_prob(torch.cat([flat.flip(1), rev_control], dim=-1)).sum(dim=1)
+            rev = torch.cat([flat.flip(1), rev_control], dim=-1)
+            total = total + model.log_prob(rev, history_from=None if past is None else rev.detach()).sum(dim=1)
         if cfg.anchor > 0:
             total = total - cfg.anchor * ((p - x0) ** 2 * mask).sum(dim=(1, 2, 3))
         if cfg.bone > 0:

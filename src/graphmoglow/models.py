@@ -276,33 +276,39 @@ class MotionFlow(nn.Module):
 
     # -- the API --------------------------------------------------------------------------
     def encode(self, clips: torch.Tensor, history_mask: Optional[torch.Tensor] = None,
-               state: Optional[State] = None) -> tuple[torch.Tensor, torch.Tensor, State]:
+               state: Optional[State] = None, history_from: Optional[torch.Tensor] = None,
+               ) -> tuple[torch.Tensor, torch.Tensor, State]:
         """Frames t >= H of clips (B, T, D) -> latent z (B, T-H, 3M), log|det dz/dpose_cm|
         (B, T-H) including the standardisation, and the state after the last frame.
 
         `history_mask` (B, T, M) bool, True = observed; `state` (default: zero) starts the
-        couplings' LSTMs at frame H."""
+        couplings' LSTMs at frame H; `history_from` (B, T, D, default: clips) is what the
+        history conditioning is read from (`impute`'s "local" objective passes a detached copy)."""
         self._check(clips, "clips")
         if clips.shape[-2] <= self.history:
             raise GraphMoGlowError(f"clips have {clips.shape[-2]} frames; need more than history={self.history}")
+        if history_from is not None and history_from.shape != clips.shape:
+            raise GraphMoGlowError(f"history_from {tuple(history_from.shape)} does not fit clips {tuple(clips.shape)}")
         xs = self._standardise(clips.to(self.mean.dtype))
-        cond = self._conditioning(xs, history_mask)
+        past = xs if history_from is None else self._standardise(history_from.to(self.mean.dtype))
+        cond = self._conditioning(past, history_mask)
         target = self._to_nodes(split(xs[:, self.history :])[0])
         z, logdet, new_state = self.flow(target, cond, state)
         return z.reshape(*z.shape[:2], self.pose_dim), logdet + self._log_jacobian_std(), cast(State, new_state)
 
     def _log_prob_and_state(self, clips: torch.Tensor, history_mask: Optional[torch.Tensor],
-                            state: Optional[State]) -> tuple[torch.Tensor, State]:
-        z, logdet, state = self.encode(clips, history_mask, state)
+                            state: Optional[State], history_from: Optional[torch.Tensor] = None,
+                            ) -> tuple[torch.Tensor, State]:
+        z, logdet, state = self.encode(clips, history_mask, state, history_from)
         return gaussian_log_prob(z[..., None, :]) + logdet, state
 
     def log_prob(self, clips: torch.Tensor, history_mask: Optional[torch.Tensor] = None,
-                 state: Optional[State] = None) -> torch.Tensor:
+                 state: Optional[State] = None, history_from: Optional[torch.Tensor] = None) -> torch.Tensor:
         """log p (nats, cm space) of every frame t >= H of clips (B, T, D) -> (B, T - H).
 
         `history_mask` (B, T, M) bool, True = observed; `state` (default: zero) starts the
-        couplings' LSTMs at frame H."""
-        return self._log_prob_and_state(clips, history_mask, state)[0]
+        couplings' LSTMs at frame H; `history_from`: see `encode`."""
+        return self._log_prob_and_state(clips, history_mask, state, history_from)[0]
 
     def forward(self, clips: torch.Tensor, history_mask: Optional[torch.Tensor] = None) -> torch.Tensor:
         """Same as `log_prob` (so DistributedDataParallel's hooks see the training pass)."""
