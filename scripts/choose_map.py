@@ -44,8 +44,28 @@ def masks_for(kind: str, spec: str, n: int, t_len: int, m: int, h: int, skel, fp
     return setting.build(n, t_len, m, seed=seed, default_span=(a, a + length))
 
 
+def render(metas: list[dict]) -> str:
+    """Markdown: per setting, the start's error and each configuration's error after each budget,
+    with the ratio to the start at the row's largest budget (< 1: map helped)."""
+    rows = [r for meta in metas for r in meta["rows"]]
+    budgets = sorted({int(b) for r in rows for b in r["error_cm_by_steps"]})
+    out = ["| setting | start (cm) | lr | objective | anchor | bone | " + " | ".join(f"{b} steps" for b in budgets)
+           + " | ratio at the last |", "|---|---|---|---|---|---|" + "---|" * (len(budgets) + 1)]
+    for r in rows:
+        errs = {int(b): e for b, e in r["error_cm_by_steps"].items()}
+        last = errs[max(errs)] if errs else None
+        out.append(f"| {r['setting']}, {r['kind']} | {r['start_cm']:.3f} | {r['lr']} | {r.get('objective', 'joint')} | "
+                   f"{r['anchor']} | {r['bone']} | " + " | ".join(f"{errs[b]:.3f}" if b in errs else "" for b in budgets)
+                   + " | " + ("" if last is None else f"{last / r['start_cm']:.2f}") + " |")
+    return "\n".join(out)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    if "--show" in sys.argv:
+        print(render([json.loads(Path(p).read_text()) for p in sys.argv[sys.argv.index("--show") + 1 :]]))
+        return 0
+    ap.add_argument("--show", nargs="+", metavar="JSON", help="print earlier runs' JSON as markdown and exit")
     ap.add_argument("--checkpoint", required=True)
     ap.add_argument("--data", required=True)
     ap.add_argument("--split", default="val", choices=["val", "test"])

@@ -2,8 +2,8 @@
 
 Methods: linear / cubic interpolation, PCA, the per-frame and the spatio-temporal conditional
 Gaussian, time-delay PCA (all fitted on train), and per model `fill` (8 candidates, mean) and
-`map` (`impute.DEFAULT_STEPS` Adam steps from the spatio-temporal Gaussian; where a model's
-default is 0 steps, `map` returns its start and is not rerun).  Settings: the paper's protocol
+`map` (`impute.default_config` per model kind, from the spatio-temporal Gaussian; where a
+model's default is 0 steps, `map` returns its start and is not rerun).  Settings: the paper's protocol
 (hidden in the first H frames), gaps of 0.25 / 0.5 / 1 / 2 s centred in the window, and random
 dropouts (``random:RATE:MEANLEN``), each for the right arm, the left leg, both and 4 random
 markers.  Per cell: the hidden-marker error (cm), and over the reconstructed frames (each
@@ -33,7 +33,7 @@ import torch
 from graphmoglow.baselines import make_filler
 from graphmoglow.checkpoint import load_checkpoint, resolve_checkpoint
 from graphmoglow.data import load_prepared
-from graphmoglow.impute import DEFAULT_STEPS, MapConfig, map_impute
+from graphmoglow.impute import default_config, map_impute
 from graphmoglow.metrics.bones import bone_analysis
 from graphmoglow.metrics.errors import hidden_marker_error
 from graphmoglow.metrics.footsteps import foot_skating
@@ -89,6 +89,19 @@ def render(meta: dict) -> str:
         txt = ["" if v is None else (f"**{v['error_cm']:.2f}**" if v["error_cm"] == best else f"{v['error_cm']:.2f}")
                for v in vals]
         out.append(f"| {j}, {k} | " + " | ".join(txt) + " |")
+    map_models = [mdl for m, mdl in cols if m == "map"]
+    if map_models:
+        out += ["", "`map` / the best classical baseline of the row (" + ", ".join(BASELINE_METHODS) + "); target <= 0.7.", "",
+                "| setting | best classical | " + " | ".join(f"map {x.upper()}" for x in map_models) + " |",
+                "|---|---|" + "---|" * len(map_models)]
+        for j, k in settings:
+            classical = [(cell[(j, k, b, None)]["error_cm"], b) for b in BASELINE_METHODS if (j, k, b, None) in cell]
+            if not classical:
+                continue
+            best, name = min(classical)
+            ratios = [cell.get((j, k, "map", x)) for x in map_models]
+            out.append(f"| {j}, {k} | {name} {best:.2f} | "
+                       + " | ".join("" if r is None else f"{r['error_cm'] / best:.2f}" for r in ratios) + " |")
     out += ["", "Bone-length RMSE (cm) / foot skate (cm/s) of the reconstructed frames (ground truth: 0 / its skate).", "",
             "| setting | ground truth skate | " + " | ".join(names) + " |", "|---|---|" + "---|" * len(names)]
     for j, k in settings:
@@ -104,9 +117,26 @@ def render(meta: dict) -> str:
     return "\n".join(out)
 
 
+def merge(metas: list[dict]) -> dict:
+    """Runs on the same split and masks, one table: a cell (setting, method, model) keeps its first row."""
+    first = metas[0]
+    for meta in metas[1:]:
+        if (meta["split"], meta["every"], meta["seed"], meta["n_windows"]) != (first["split"], first["every"], first["seed"], first["n_windows"]):
+            raise SystemExit("gap_table --show: the runs differ in split / every / seed; they cannot share a table")
+    rows, seen = [], set()
+    for meta in metas:
+        for r in meta["rows"]:
+            key = (r["kind"], r["joints"], r["method"], r["model"])
+            if key not in seen:
+                seen.add(key)
+                rows.append(r)
+    return {**first, "rows": rows, "models": {k: v for meta in metas for k, v in meta["models"].items()}}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--show", metavar="JSON", help="print the markdown of an earlier run's JSON and exit")
+    ap.add_argument("--show", metavar="JSON", nargs="+",
+                    help="print the markdown of earlier runs' JSON (several: merged, e.g. one run per model) and exit")
     ap.add_argument("--data")
     ap.add_argument("--split", default="test", choices=["val", "test"])
     ap.add_argument("--every", type=int, default=1, help="use every k-th window of the split")
@@ -115,11 +145,12 @@ def main() -> int:
     ap.add_argument("--joints", default=",".join(JOINTS))
     ap.add_argument("--methods", default=",".join(BASELINE_METHODS) + ",fill,map")
     ap.add_argument("--samples", type=int, default=8)
+    ap.add_argument("--bf16", action="store_true", help="map in bfloat16 autocast")
     ap.add_argument("--seed", type=int, default=2, help="mask seed (2 = the test masks of choose_baselines)")
     ap.add_argument("--out")
     a = ap.parse_args()
     if a.show:
-        print(render(json.loads(Path(a.show).read_text())))
+        print(render(merge([json.loads(Path(p).read_text()) for p in a.show])))
         return 0
     if not a.data or not a.out:
         ap.error("--data and --out are required (or --show JSON)")
@@ -184,9 +215,9 @@ def main() -> int:
                     t0 = time.perf_counter()
                     filled = reconstruct(model, truth, hidden, "fill", samples=a.samples, seed=a.seed)
                     add(kind, joints, "fill", name, score(filled, truth, hidden, skel, fps), time.perf_counter() - t0)
-                if "map" in methods and DEFAULT_STEPS[model.config.model] > 0:
+                cfg = default_config(model.config.model, bf16=a.bf16 or None)
+                if "map" in methods and cfg.steps > 0:
                     t0 = time.perf_counter()
-                    cfg = MapConfig(steps=DEFAULT_STEPS[model.config.model])
                     filled, _ = map_impute(model, truth, hidden, start, cfg)
                     add(kind, joints, "map", name, score(filled, truth, hidden, skel, fps), time.perf_counter() - t0)
             save()

@@ -42,6 +42,11 @@ def _count_run_setting(monkeypatch) -> list[tuple[str, str]]:
 
 def test_reproduce_tiny_grid_resumes_and_is_deterministic(prepared, tmp_path, monkeypatch):
     calls = _count_run_setting(monkeypatch)
+    from graphmoglow import impute
+
+    # map's chosen settings are 100 Adam steps; 3 are enough to test the column (and faster)
+    monkeypatch.setitem(impute.MODEL_DEFAULTS, "mg", {**impute.MODEL_DEFAULTS["mg"], "steps": 3})
+    monkeypatch.setitem(impute.MODEL_DEFAULTS, "stmg", {**impute.MODEL_DEFAULTS["stmg"], "steps": 0})
     out = tmp_path / "report"
     path = reproduce(prepared, "tiny", out, n_sequences=4, frames=12, candidates=2, models=("mg", "stmg"))
     assert calls == [("reproduce", spec) for _ in ("mg", "stmg") for spec in SETTINGS.values()]
@@ -53,6 +58,11 @@ def test_reproduce_tiny_grid_resumes_and_is_deterministic(prepared, tmp_path, mo
     assert (out / "figures" / "footsteps_right_arm.png").stat().st_size > 0
     first = json.loads((out / "cache" / "stmg_right_arm_rec_paper.json").read_text())
     assert np.isfinite(first["hidden_marker_error_cm"]) and first["hidden_marker_error_cm"] > 0
+    # map: a column for MG (3 steps here); none for STMG, whose setting is 0 steps (its start)
+    mapped = json.loads((out / "cache" / "mg_right_arm_rec_map.json").read_text())
+    assert mapped["changed_outside_mask"] == 0 and np.isfinite(mapped["hidden_marker_error_cm"])
+    assert not (out / "cache" / "stmg_right_arm_rec_map.json").exists()
+    assert "hidden err (map)" in text
     # A second run reuses the runs and the cache (nothing retrained), with the same tables.
     mtime = (out / "runs" / "mg" / "best.pt").stat().st_mtime
     again = reproduce(prepared, "tiny", out, n_sequences=4, frames=12, candidates=2, models=("mg", "stmg"))
@@ -72,10 +82,10 @@ def test_reproduce_rejects_unknown_model_and_foreign_run(prepared, tmp_path, cap
     assert main(["reproduce", "--data", str(prepared), "--out", str(tmp_path / "r"), "--models", "mg,xx"]) == 2
     assert "unknown model" in capsys.readouterr().err
     out = tmp_path / "r2"
-    reproduce(prepared, "tiny", out, n_sequences=2, frames=12, candidates=1, models=("mg",))
+    reproduce(prepared, "tiny", out, n_sequences=2, frames=12, candidates=1, models=("mg",), map_procedure=False)
     # The same folder with another architecture must not silently reuse the old run.
     code = main(["reproduce", "--data", str(prepared), "--preset", "tiny", "--out", str(out), "--models", "mg",
-                 "--sequences", "2", "--frames", "12", "--set", "hidden=12"])
+                 "--sequences", "2", "--frames", "12", "--set", "hidden=12", "--no-map"])
     assert code == 2
     assert "another model config" in capsys.readouterr().err
 

@@ -116,3 +116,42 @@ def test_local_objective_scores_a_hidden_entry_only_as_a_frame(kind):
     assert (rep.final_objective > rep.start_objective).all()
     with pytest.raises(GraphMoGlowError, match="objective"):
         MapConfig(objective="greedy").validate()
+
+
+def test_default_config_takes_the_model_kinds_settings_and_ignores_none_overrides():
+    from graphmoglow.impute import MODEL_DEFAULTS, default_config
+
+    cfg = default_config("mg", steps=None, lr=0.5)
+    assert cfg.steps == MODEL_DEFAULTS["mg"]["steps"] and cfg.lr == 0.5
+    assert default_config("unknown-kind").steps == 0  # no setting chosen: map returns its start
+    with pytest.raises(TypeError):
+        default_config("mg", stepz=3)
+
+
+def test_short_runs_finds_interior_runs_shorter_than_the_limit_per_marker():
+    from graphmoglow.impute import short_runs
+
+    hidden = np.zeros((2, 12, 3), dtype=bool)
+    hidden[0, 0:3, 0] = True     # 3 frames at the start: an edge
+    hidden[0, 5:10, 0] = True    # 5 frames: optimised
+    hidden[0, 4:8, 1] = True     # 4 frames inside: short
+    hidden[1, 8:12, 2] = True    # 4 frames at the end: an edge, optimised whatever its length
+    short = short_runs(hidden, 5)
+    expected = np.zeros_like(hidden)
+    expected[0, 4:8, 1] = True
+    assert np.array_equal(short, expected)
+    assert not short_runs(hidden, 0).any() and not short_runs(hidden, 1).any()
+
+
+def test_min_gap_keeps_the_start_on_short_gaps_and_optimises_the_rest():
+    model, data = tiny_model("mg")
+    clips, hidden, start = _take(model, data, hide_frames=slice(0, 4))
+    hidden[:, 10:12, 5] = True  # a 2-frame gap elsewhere
+    pose = split(start)[0]
+    pose[:, 10:12, 5] = split(clips)[0][:, 10:12, 5] + 3.0
+    start[..., : model.pose_dim] = pose.reshape(*pose.shape[:2], -1)
+    out, _ = map_impute(model, clips, hidden, start, MapConfig(steps=5, lr=0.3, min_gap=3))
+    res, st = split(out)[0], split(start)[0]
+    assert np.array_equal(res[:, 10:12, 5], st[:, 10:12, 5])        # 2 frames < 3: the start
+    assert not np.array_equal(res[:, 0:4, 18:21], st[:, 0:4, 18:21])  # 4 frames: optimised
+    assert np.array_equal(res[~hidden], split(clips)[0][~hidden])

@@ -274,13 +274,16 @@ def changed_outside_mask(rec: np.ndarray, truth: np.ndarray, mask: np.ndarray) -
 def reproduce(data_dir: str | Path, preset: str, out: str | Path, steps: int | None = None,
               n_sequences: int = 150, frames: int = 100, seed: int = 0, bf16: bool = False,
               candidates: int = 8, models: Sequence[str] = MODELS, sets: Sequence[str] = (),
-              checkpoints: Mapping[str, str] | None = None) -> Path:
+              checkpoints: Mapping[str, str] | None = None, map_procedure: bool = True) -> Path:
     """Run (or resume) the whole grid; returns the path of report.md.  `checkpoints` (model ->
-    path or shipped name) evaluates those models as they are instead of training them."""
+    path or shipped name) evaluates those models as they are instead of training them;
+    `map_procedure` adds the ``map`` reconstruction (`impute.default_config` per model kind)."""
     import torch
 
     from .baselines import make_filler
     from .checkpoint import load_checkpoint
+    from .impute import default_config
+    from .reconstruct import reconstruct
     from .evaluate import evaluate_sequences
     from .figures import report_figures
     from .masks import parse_mask
@@ -351,28 +354,57 @@ def reproduce(data_dir: str | Path, preset: str, out: str | Path, steps: int | N
                 cache / f"{model_name}_none_content_{kind}.json", run_content)
 
     baselines: dict[str, dict[str, ReconstructionSummary]] = {}
+    masks: dict[str, np.ndarray] = {}
+
+    def fitted_baseline(b: str, spec: str) -> Any:
+        filler = make_filler(b)
+        if b in ("pca", "gaussian", "st_gaussian", "td_pca"):
+            # Parameters chosen on validation windows masked as the test ones are: the
+            # markers hidden in the first H frames (the time-aware fillers choose their
+            # window on this problem, not on markers hidden throughout).
+            vmask = parse_mask(spec, skel).build(len(val_windows), val_windows.shape[1], skel.n_joints,
+                                                 seed=seed + 1, default_span=(0, h))
+            return filler.fit(train_windows, val_windows, vmask)
+        return filler.fit(train_windows)
+
     for spec in SETTINGS.values():
         if spec == "none":
             continue
         full_mask = np.zeros((n, t_len, skel.n_joints), dtype=bool)
         full_mask[:, :h] = parse_mask(spec, skel).build(n, h, skel.n_joints, seed=seed)
+        masks[spec] = full_mask
         for b in GRID_BASELINES:
             def run_baseline(b: str = b, full_mask: np.ndarray = full_mask, spec: str = spec) -> ReconstructionSummary:
                 log_line(f"baseline {b} {spec}")
-                filler = make_filler(b)
-                if b in ("pca", "gaussian", "st_gaussian", "td_pca"):
-                    # Parameters chosen on validation windows masked as the test ones are: the
-                    # markers hidden in the first H frames (the time-aware fillers choose their
-                    # window on this problem, not on markers hidden throughout).
-                    vmask = parse_mask(spec, skel).build(len(val_windows), val_windows.shape[1], skel.n_joints,
-                                                         seed=seed + 1, default_span=(0, h))
-                    filler.fit(train_windows, val_windows, vmask)
-                else:
-                    filler.fit(train_windows)
-                rec = filler.fill(truth.copy(), full_mask)
+                rec = fitted_baseline(b, spec).fill(truth.copy(), full_mask)
                 return recon_summary(rec, truth, full_mask, h, skel, fps)
 
             baselines.setdefault(spec, {})[b] = _cached(cache / f"baseline_{b}_{spec}.json", run_baseline)
+
+    # `map` (`impute`): the model kind's settings chosen on validation, started from the
+    # spatio-temporal Gaussian above; kinds whose setting is 0 steps (the start itself) are left out.
+    starts: dict[str, np.ndarray] = {}
+
+    def map_start(spec: str) -> np.ndarray:  # one start per setting, shared by the models
+        if spec not in starts:
+            starts[spec] = fitted_baseline("st_gaussian", spec).fill(truth.copy(), masks[spec])
+        return starts[spec]
+
+    for model_name, (model, _) in loaded.items():
+        map_cfg = default_config(model.config.model, bf16=bf16)
+        if not map_procedure or map_cfg.steps == 0:
+            continue
+        for spec, full_mask in masks.items():
+            def run_map(model: Any = model, full_mask: np.ndarray = full_mask, spec: str = spec,
+                        key: str = f"{model_name}_{spec}", cfg: Any = map_cfg) -> ReconstructionSummary:
+                log_line(f"reconstruct {key} (map, {cfg.steps} steps from st_gaussian)")
+                start = map_start(spec)
+                t_start = time.perf_counter()
+                rec = reconstruct(model, truth, full_mask, procedure="map", start=start, map_config=cfg)
+                return recon_summary(rec, truth, full_mask, h, skel, fps) | {
+                    "seconds": time.perf_counter() - t_start, "changed_outside_mask": changed_outside_mask(rec, truth, full_mask)}
+
+            rows[model_name, spec].reconstructions["map"] = _cached(cache / f"{model_name}_{spec}_rec_map.json", run_map)
 
     grid = GridResults(SETTINGS, list(loaded), gt, contents, by_content, rows, baselines)
     figures = report_figures(out, grid, cache, skel, h)
@@ -404,6 +436,8 @@ def add_reproduce_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--candidates", type=int, default=8, help="best-of-N candidates of the fill procedure")
     p.add_argument("--models", default=",".join(MODELS))
     p.add_argument("--bf16", action="store_true")
+    p.add_argument("--no-map", dest="map_procedure", action="store_false",
+                   help="leave out the map reconstruction (the slowest column: Adam through the flow)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="model/train overrides")
 
@@ -417,5 +451,5 @@ def reproduce_command(args: argparse.Namespace) -> int:
     if len(given) != len(args.checkpoint) or set(given) - set(models):
         raise GraphMoGlowError("--checkpoint expects MODEL=CKPT for one of the --models")
     reproduce(args.data, args.preset, args.out, args.steps, args.sequences, args.frames, args.seed, args.bf16,
-              args.candidates, models, args.set, given)
+              args.candidates, models, args.set, given, args.map_procedure)
     return 0

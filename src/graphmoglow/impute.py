@@ -40,12 +40,21 @@ from .features import n_joints_of, reverse, split
 DIRECTIONS = ("forward", "both")
 OBJECTIVES = ("joint", "local")
 
-#: Default Adam iterations per model, chosen on the Bandai validation split (docs/RESULTS.md):
-#: for MG, 10 steps of 0.1 cm improved all 11 validation settings over their start (paper
-#: protocol and gaps of 0.5 / 1 s); 60 steps helped the paper protocol more but made a 0.5 s
-#: right-arm gap worse.  For STMG every number of steps made the right arm and random markers
-#: worse than the start, so its default is the start itself (0); SMG was not measured (0).
-DEFAULT_STEPS = {"mg": 10, "smg": 0, "stmg": 0}
+#: Per-model settings, chosen on the Bandai validation split for the 30-minute ``cpu``-preset
+#: checkpoints from a spatio-temporal Gaussian start (docs/RESULTS.md, "Round 4";
+#: scripts/choose_map.py).  Fields not named take `MapConfig`'s defaults.
+MODEL_DEFAULTS: dict[str, dict] = {
+    "mg": {"steps": 100, "objective": "local", "bone": 10.0},
+    "smg": {"steps": 0},
+    "stmg": {"steps": 100, "objective": "joint", "bone": 10.0},
+}
+
+
+def default_config(model_kind: str, **overrides) -> "MapConfig":
+    """The `MapConfig` chosen for a model kind ("mg", "smg", "stmg"), `overrides` (not None) on top."""
+    settings = {**MODEL_DEFAULTS.get(model_kind, {"steps": 0}),
+                **{k: v for k, v in overrides.items() if v is not None}}
+    return MapConfig(**settings)
 
 
 @dataclass
@@ -62,6 +71,9 @@ class MapConfig:
             forward model given its past and, with "both", the reverse model given its future).
         anchor: weight (nats per cm^2) of |X - start|^2.
         bone: weight (nats per cm^2) of the squared bone-length deviations.
+        min_gap: interior hidden runs of a marker (observed on both sides) shorter than this
+            many frames keep their start: on short gaps an interpolation from both sides beats
+            what the likelihood moves it to (docs/RESULTS.md); 0 = none.
         tol: early stop when no take's objective improved by more than `tol` nats per hidden
             entry over the last `patience` iterations.
         patience: see `tol`.
@@ -76,6 +88,7 @@ class MapConfig:
     objective: str = "joint"
     anchor: float = 0.0
     bone: float = 0.0
+    min_gap: int = 0
     tol: float = 1e-4
     patience: int = 10
     batch_size: int = 64
@@ -91,6 +104,8 @@ class MapConfig:
             raise GraphMoGlowError("map needs steps >= 0, lr > 0, batch_size >= 1, patience >= 1")
         if self.anchor < 0 or self.bone < 0:
             raise GraphMoGlowError("map prior weights must be >= 0")
+        if self.min_gap < 0:
+            raise GraphMoGlowError("map min_gap must be >= 0 frames")
 
 
 @dataclass
@@ -114,6 +129,22 @@ def _crops(hidden: np.ndarray, h: int) -> tuple[np.ndarray, int]:
     length = int(min(t_len, max(int((last - first).max(initial=0)) + 2 * h, h + 1)))
     starts = np.clip(first - h, 0, t_len - length)
     return starts.astype(np.int64), length
+
+
+def short_runs(hidden: np.ndarray, min_len: int) -> np.ndarray:
+    """(N, T, M) bool: the hidden entries whose run along time (per take and marker) is interior
+    (not touching the first or last frame) and shorter than `min_len` frames."""
+    n, t_len, m = hidden.shape
+    out = np.zeros((n * m, t_len), dtype=bool)
+    if min_len <= 1 or not hidden.any():
+        return out.reshape(n, m, t_len).transpose(0, 2, 1)
+    series = hidden.transpose(0, 2, 1).reshape(n * m, t_len).astype(np.int8)
+    edges = np.diff(np.pad(series, ((0, 0), (1, 1))), axis=1)
+    (rows, begin), (_, end) = np.nonzero(edges == 1), np.nonzero(edges == -1)  # row-major: they pair up
+    for r, a, b in zip(rows, begin, end):
+        if b - a < min_len and a > 0 and b < t_len:
+            out[r, a:b] = True
+    return out.reshape(n, m, t_len).transpose(0, 2, 1)
 
 
 def _bone_pairs(parents: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -151,6 +182,10 @@ def map_impute(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndar
         raise GraphMoGlowError("map: the start holds NaN/inf at hidden markers")
     out = clips.copy()
     report = MapReport(np.zeros(n), np.zeros(n))
+    kept = short_runs(hidden, cfg.min_gap)
+    if kept.any():  # short gaps keep their start: written now, then seen as observed
+        _merge(out, slice(None), kept, split(start)[0], m)
+        clips, hidden = out.copy(), hidden & ~kept
     if not hidden.any():
         return out, report
     starts, length = _crops(hidden, h)

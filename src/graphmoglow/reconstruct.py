@@ -51,7 +51,7 @@ import numpy as np
 
 from .errors import GraphMoGlowError, InputFileError
 from .features import n_joints_of, reverse
-from .impute import DEFAULT_STEPS, DIRECTIONS, MapConfig, baseline_start
+from .impute import DIRECTIONS, MODEL_DEFAULTS, OBJECTIVES, baseline_start, default_config
 from .io.sequence import FALLBACK_FPS, load_sequence, save_sequence, sequence_header
 from .sampling import placement, to_numpy
 from .skeleton import Skeleton
@@ -181,7 +181,7 @@ def reconstruct(
         combine: with ``samples > 1``, ``mean`` of the candidates or the ``best`` one.
         seed: seeds the latent draws; the same seed gives the same output.
         start: ``map`` only: (N, T, D) the fill to start from (default: the ``fill`` procedure).
-        map_config: ``map`` only: an `impute.MapConfig` (default settings if None).
+        map_config: ``map`` only: an `impute.MapConfig` (None: the model kind's, `impute.default_config`).
 
     Returns a copy of `clips` (float32, float64 for a float64 model) in which only the hidden
     pose entries are replaced (observed values and controls are bit-identical).
@@ -215,7 +215,8 @@ def reconstruct(
             start = reconstruct(model, clips, hidden, "fill", samples, combine, seed)
         observed = clips.copy()
         _poses(observed)[hidden] = 0.0  # never read: the hidden entries come from `start`
-        filled, _ = map_impute(model, observed, hidden, np.asarray(start, dtype=np_dtype), map_config)
+        filled, _ = map_impute(model, observed, hidden, np.asarray(start, dtype=np_dtype),
+                               map_config or default_config(model.config.model))
         out = clips.copy()
         _poses(out)[hidden] = _poses(filled)[hidden]
         return out
@@ -299,7 +300,8 @@ class ReconstructConfig:
         map_start: ``map``: ``fill`` or a baseline NAME[:key=value,...] (`baselines.BASELINES`)
             fitted on the training split of `data`.
         data: prepared folder whose training split fits a baseline start.
-        map_steps, map_lr, map_directions, map_anchor, map_bone: `impute.MapConfig` fields (steps None: `impute.DEFAULT_STEPS`).
+        map_steps, map_lr, map_directions, map_objective, map_anchor, map_bone, map_min_gap: `impute.MapConfig`
+            fields; None = the model kind's setting chosen on validation (`impute.MODEL_DEFAULTS`).
         foot_lock: pin the feet in detected contacts afterwards (`footlock`; leg markers may move: the header says how far).
         bvh: also write the filled take (its first sequence) as BVH here.
     """
@@ -318,10 +320,12 @@ class ReconstructConfig:
     map_start: str = "fill"
     data: str | None = None
     map_steps: int | None = None
-    map_lr: float = MapConfig.lr
-    map_directions: str = MapConfig.directions
-    map_anchor: float = MapConfig.anchor
-    map_bone: float = MapConfig.bone
+    map_lr: float | None = None
+    map_directions: str | None = None
+    map_objective: str | None = None
+    map_anchor: float | None = None
+    map_bone: float | None = None
+    map_min_gap: int | None = None
     foot_lock: bool = False
     bvh: str | None = None
 
@@ -364,9 +368,9 @@ def reconstruct_file(cfg: ReconstructConfig) -> Path:
     start = None
     if cfg.procedure == "map" and cfg.map_start != "fill":
         start = baseline_start(cfg.map_start, cfg.data, clips, hidden)
-    steps = cfg.map_steps if cfg.map_steps is not None else DEFAULT_STEPS.get(model.config.model, 0)
-    map_cfg = MapConfig(steps=steps, lr=cfg.map_lr, directions=cfg.map_directions, anchor=cfg.map_anchor,
-                        bone=cfg.map_bone, progress=True)
+    map_cfg = default_config(model.config.model, steps=cfg.map_steps, lr=cfg.map_lr, directions=cfg.map_directions,
+                             objective=cfg.map_objective, anchor=cfg.map_anchor, bone=cfg.map_bone,
+                             min_gap=cfg.map_min_gap, progress=True)
     out = reconstruct(model, clips, hidden, cfg.procedure, cfg.samples, cfg.combine, cfg.seed, start, map_cfg)
     extra: dict = {}
     if cfg.foot_lock:
@@ -424,13 +428,19 @@ def add_reconstruct_arguments(p: argparse.ArgumentParser) -> None:
                    help="map: start from the fill procedure (default) or a baseline NAME[:key=value,...] "
                         "fitted on --data's training split, e.g. st_gaussian:half_width=8,ridge_cm2=1e-4")
     p.add_argument("--data", default=d.data, help="prepared folder (its training split fits a --map-start baseline)")
-    p.add_argument("--map-steps", type=int, default=d.map_steps,
-                   help=f"map: Adam iterations (default per model, chosen on validation: {DEFAULT_STEPS})")
-    p.add_argument("--map-lr", type=float, default=d.map_lr, help=f"map: Adam step size, cm (default {d.map_lr})")
+    p.add_argument("--map-steps", type=int, default=d.map_steps, help="map: Adam iterations")
+    p.add_argument("--map-lr", type=float, default=d.map_lr, help="map: Adam step size, cm")
     p.add_argument("--map-directions", choices=DIRECTIONS, default=d.map_directions,
-                   help="map: likelihood of the take forward only, or forward + time-reversed (default)")
+                   help="map: likelihood of the take forward only, or forward + time-reversed")
+    p.add_argument("--map-objective", choices=OBJECTIVES, default=d.map_objective,
+                   help="map: joint = the take's exact log-likelihood; local = each hidden entry scored only "
+                        "as a frame (the conditioning held fixed per iterate)")
     for name, what in (("anchor", "|X - start|^2"), ("bone", "squared bone-length deviations")):
         p.add_argument(f"--map-{name}", type=float, default=getattr(d, f"map_{name}"), help=f"map: weight of {what} (nats/cm^2)")
+    p.add_argument("--map-min-gap", type=int, default=d.map_min_gap,
+                   help="map: hidden runs shorter than this many frames keep their start")
+    p.epilog = ("map settings left out take the model kind's values chosen on validation: "
+                + "; ".join(f"{k}: " + ", ".join(f"{a}={b}" for a, b in v.items()) for k, v in MODEL_DEFAULTS.items()))
     p.add_argument("--foot-lock", action="store_true", default=d.foot_lock,
                    help="pin the feet during detected contacts afterwards (two-bone IK; graphmoglow.footlock)")
     p.add_argument("--bvh", default=d.bvh, help="also write the filled take (first sequence) as BVH")

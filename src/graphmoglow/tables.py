@@ -92,7 +92,7 @@ def summarize(metrics: Mapping[str, Any]) -> MotionSummary:
 @dataclass(frozen=True)
 class SettingRow:
     """One model under one missing-marker setting: its generation and, when markers were
-    hidden, its reconstructions by procedure tag (``paper``, ``fill_best``, ``fill_mean``)."""
+    hidden, its reconstructions by procedure tag (``paper``, ``fill_best``, ``fill_mean``, ``map``)."""
 
     generation: MotionSummary
     reconstructions: dict[str, ReconstructionSummary] = field(default_factory=dict)
@@ -230,24 +230,28 @@ def _bones_table(grid: GridResults, candidates: int) -> list[str]:
         f"past; `fill` = this package's procedure with {candidates} candidates per frame, either the one that",
         "agrees best with the observed markers (`best`) or their mean (`mean`). Hidden-marker error = mean per-joint position error of the hidden",
         "joints against the ground truth (root-local frame). RMSE is against the ground-truth skeleton's",
-        "bone lengths; sigma = standard deviation over time.",
+        "bone lengths; sigma = standard deviation over time. `map` = the take's likelihood maximised",
+        "over the hidden markers from the spatio-temporal Gaussian's fill (`impute`; '-' where the",
+        "model kind's chosen setting is the start itself).",
         "",
         "| Miss | Model | gen RMSE | gen sigma | rec RMSE (paper) | rec sigma (paper) | hidden err (paper) | "
-        "hidden err (fill, best) | rec RMSE (fill, best) | hidden err (fill, mean) | rec RMSE (fill, mean) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "hidden err (fill, best) | rec RMSE (fill, best) | hidden err (fill, mean) | rec RMSE (fill, mean) | "
+        "hidden err (map) | rec RMSE (map) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     gt = grid.ground_truth
-    lines.append(f"| - | GT | {fmt(gt['bone_rmse_cm'], 3)} | {fmt(gt['bone_std_cm'], 3)} | - | - | - | - | - | - | - |")
+    lines.append(f"| - | GT | {fmt(gt['bone_rmse_cm'], 3)} | {fmt(gt['bone_std_cm'], 3)} | - | - | - | - | - | - | - | - | - |")
     for label, spec in grid.settings.items():
         for m in grid.models:
             row = grid.rows[m, spec]
             g = row.generation
-            rp, rb, rm = (row.reconstructions.get(k) for k in ("paper", "fill_best", "fill_mean"))
+            rp, rb, rm, rx = (row.reconstructions.get(k) for k in ("paper", "fill_best", "fill_mean", "map"))
             lines.append(
                 f"| {label} | {m.upper()} | {fmt(g['bone_rmse_cm'], 3)} | {fmt(g['bone_std_cm'], 3)} | "
                 f"{_cell(rp, 'bone_rmse_cm', 3)} | {_cell(rp, 'bone_std_cm', 3)} | {_cell(rp, 'hidden_marker_error_cm')} | "
                 f"{_cell(rb, 'hidden_marker_error_cm')} | {_cell(rb, 'bone_rmse_cm', 3)} | "
-                f"{_cell(rm, 'hidden_marker_error_cm')} | {_cell(rm, 'bone_rmse_cm', 3)} |"
+                f"{_cell(rm, 'hidden_marker_error_cm')} | {_cell(rm, 'bone_rmse_cm', 3)} | "
+                f"{_cell(rx, 'hidden_marker_error_cm')} | {_cell(rx, 'bone_rmse_cm', 3)} |"
             )
     lines += ["", "Baselines on the same hidden history markers (fitted on the training windows):", "",
               "| Miss | baseline | hidden err | rec RMSE | rec sigma |", "|---|---|---|---|---|"]
