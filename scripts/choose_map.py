@@ -79,6 +79,7 @@ def main() -> int:
     ap.add_argument("--objective", default="joint", help="joint and/or local, comma-separated")
     ap.add_argument("--anchor", default="0", help="weights of |X - start|^2 (nats/cm^2), comma-separated")
     ap.add_argument("--bone", default="0", help="weights of the bone-length prior (nats/cm^2), comma-separated")
+    ap.add_argument("--min-gap", type=int, default=0, help="interior runs shorter than this keep their start")
     ap.add_argument("--budgets", default="10,20,40,60")
     ap.add_argument("--bf16", action="store_true")
     ap.add_argument("--seed", type=int, default=0)
@@ -106,13 +107,13 @@ def main() -> int:
                     for an in args.anchor.split(",") for bo in args.bone.split(",")]
             for lr, directions, objective, anchor, bone in grid:
                 cfg = MapConfig(steps=max(budgets), lr=lr, directions=directions, objective=objective, anchor=anchor,
-                                bone=bone, tol=-1.0, bf16=args.bf16)
+                                bone=bone, min_gap=args.min_gap, tol=-1.0, bf16=args.bf16)
                 t0 = time.perf_counter()
                 out, rep = map_impute(model, clips, hidden, start, cfg, record=tuple(b - 1 for b in budgets))
                 wall = time.perf_counter() - t0
                 errs = {b: hidden_marker_error(rep.snapshots[b - 1], clips, hidden)["mean_cm"] for b in budgets}
                 row = {"kind": kind, "setting": spec, "start": args.start, "start_cm": base, "lr": lr,
-                       "directions": directions, "objective": objective, "anchor": anchor, "bone": bone,
+                       "directions": directions, "objective": objective, "anchor": anchor, "bone": bone, "min_gap": args.min_gap,
                        "error_cm_by_steps": errs, "wall_s": wall, "n_windows": n,
                        "objective_gain_nats": float(np.mean(rep.final_objective - rep.start_objective))}
                 rows.append(row)

@@ -229,6 +229,9 @@ def test_reconstruct_command_map_from_a_baseline_with_foot_lock_and_bvh(tmp_path
             "--procedure", "map", "--map-start", "st_gaussian:half_width=1,ridge_cm2=1e-3", "--map-steps", "3"]
     assert main(args + ["--out", str(out)]) == 2  # a baseline start needs --data
     assert "--data" in capsys.readouterr().err
+    assert main(args[:-4] + args[-2:] + ["--out", str(out)]) == 2  # so does the default start
+    assert "st_gaussian is fitted on training data" in capsys.readouterr().err
+    assert not out.exists()
     assert main(args + ["--data", str(tmp_path / "prep"), "--foot-lock", "--bvh", str(bvh), "--out", str(out)]) == 0
     seq = load_sequence(out)
     assert seq.header["settings"]["procedure"] == "map" and "foot_lock" in seq.header

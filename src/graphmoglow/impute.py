@@ -16,7 +16,18 @@ ascent on it through the flow, every observed entry and every control fixed:
   likelihood of their own;
 * priors (optional): ``anchor`` * |X - start|^2 (cm^2) keeps the solution near its start,
   ``bone`` * sum of squared bone-length deviations (cm^2) from each take's observed bone
-  lengths keeps the skeleton rigid.
+  lengths keeps the skeleton rigid;
+* ``objective="local"``: the history each frame is conditioned on is held fixed at the current
+  iterate (detached), so a hidden entry is scored only as a frame -- by the forward model given
+  its past and the reverse model given its future -- and never by how it conditions later
+  frames (the pathway through which likelihood ascent can make a future "easier" with an
+  implausible past: on the paper protocol, joint forward-only ascent took the right arm from
+  1.54 to 7.7 cm off in 150 steps on validation);
+* ``min_gap``: interior gaps shorter than this keep their start (the likelihood only refines
+  edges and longer gaps).
+
+`MODEL_DEFAULTS` / `default_config` hold the settings chosen on validation per model kind; the
+CLI and `reconstruct.reconstruct` use them for every ``--map-*`` value not given.
 
 Cost: only frames whose likelihood depends on a hidden entry are scored.  Each take is cropped
 to the span of its hidden frames plus H frames on both sides (the training windows start from
@@ -42,12 +53,21 @@ OBJECTIVES = ("joint", "local")
 
 #: Per-model settings, chosen on the Bandai validation split for the 30-minute ``cpu``-preset
 #: checkpoints from a spatio-temporal Gaussian start (docs/RESULTS.md, "Round 4";
-#: scripts/choose_map.py).  Fields not named take `MapConfig`'s defaults.
+#: scripts/choose_map.py).  MG: 150 Adam steps of 0.1 cm on the local objective with a bone
+#: prior and an anchor to the start; interior gaps of <= 10 frames keep their start (there
+#: the likelihood moved the right arm away from the Gaussian's interpolation at every step
+#: count).  SMG / STMG were not re-chosen in round 4: 0 steps, i.e. `map` returns its start.
+#: Fields not named take `MapConfig`'s defaults.
 MODEL_DEFAULTS: dict[str, dict] = {
-    "mg": {"steps": 100, "objective": "local", "bone": 10.0},
+    "mg": {"steps": 150, "objective": "local", "anchor": 0.3, "bone": 10.0, "min_gap": 11},
     "smg": {"steps": 0},
-    "stmg": {"steps": 100, "objective": "joint", "bone": 10.0},
+    "stmg": {"steps": 0},
 }
+
+
+#: The start `map`'s settings were chosen from: the spatio-temporal Gaussian with the window and
+#: ridge chosen on validation (scripts/choose_baselines.py), fitted on a training split.
+DEFAULT_START = "st_gaussian:half_width=8,ridge_cm2=1e-4"
 
 
 def default_config(model_kind: str, **overrides) -> "MapConfig":
@@ -187,6 +207,7 @@ def map_impute(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndar
         _merge(out, slice(None), kept, split(start)[0], m)
         clips, hidden = out.copy(), hidden & ~kept
     if not hidden.any():
+        report.snapshots = {k: out.copy() for k in record}
         return out, report
     starts, length = _crops(hidden, h)
     child, parent = _bone_pairs(model.skeleton.parents)
@@ -329,7 +350,8 @@ def baseline_start(spec: str, data_dir: str | None, clips: np.ndarray, hidden: n
     if name not in BASELINES:
         raise GraphMoGlowError(f"--map-start {spec!r}: use fill or one of {', '.join(BASELINES)}")
     if not data_dir:
-        raise GraphMoGlowError(f"--map-start {name} is fitted on training data: give --data DIR (a prepared folder)")
+        raise GraphMoGlowError(f"--map-start {name} is fitted on training data: give --data DIR (a prepared folder), "
+                               "or --map-start fill")
     try:
         kwargs = {k: json.loads(v) for k, v in (o.split("=", 1) for o in opts.split(",") if o)}
     except (ValueError, json.JSONDecodeError):

@@ -26,8 +26,9 @@ Three procedures (``--procedure``):
   first H frames, which nothing precedes.
 * ``map`` -- the missing entries that maximise the flow's exact log-likelihood of the whole
   take (forward and time-reversed), every observed entry fixed (`graphmoglow.impute`),
-  started from a cheap fill: the ``fill`` procedure, or a baseline fitted on a prepared
-  folder's training split (``--map-start st_gaussian --data DIR``).
+  started from a cheap fill: a baseline fitted on a prepared folder's training split (the CLI's
+  default, the spatio-temporal Gaussian: ``--data DIR``), or the ``fill`` procedure
+  (``--map-start fill``; also what `reconstruct` uses when given no start).
 
 Improvement over one sample (``--samples N --combine best|mean``): N candidate poses per
 frame; ``best`` keeps the candidate whose *observed* markers of the same frame agree best
@@ -51,7 +52,7 @@ import numpy as np
 
 from .errors import GraphMoGlowError, InputFileError
 from .features import n_joints_of, reverse
-from .impute import DIRECTIONS, MODEL_DEFAULTS, OBJECTIVES, baseline_start, default_config
+from .impute import DEFAULT_START, DIRECTIONS, MODEL_DEFAULTS, OBJECTIVES, baseline_start, default_config
 from .io.sequence import FALLBACK_FPS, load_sequence, save_sequence, sequence_header
 from .sampling import placement, to_numpy
 from .skeleton import Skeleton
@@ -298,7 +299,8 @@ class ReconstructConfig:
         seed: random seed of the latents and random masks.
         device: ``auto``, ``cpu``, ``cuda`` or ``cuda:N`` (`graphmoglow.train.pick_device`).
         map_start: ``map``: ``fill`` or a baseline NAME[:key=value,...] (`baselines.BASELINES`)
-            fitted on the training split of `data`.
+            fitted on the training split of `data`; default `impute.DEFAULT_START`, the start
+            the per-model settings were chosen from.
         data: prepared folder whose training split fits a baseline start.
         map_steps, map_lr, map_directions, map_objective, map_anchor, map_bone, map_min_gap: `impute.MapConfig`
             fields; None = the model kind's setting chosen on validation (`impute.MODEL_DEFAULTS`).
@@ -317,7 +319,7 @@ class ReconstructConfig:
     combine: str = "mean"
     seed: int = 0
     device: str = "cpu"
-    map_start: str = "fill"
+    map_start: str = DEFAULT_START
     data: str | None = None
     map_steps: int | None = None
     map_lr: float | None = None
@@ -425,8 +427,8 @@ def add_reconstruct_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=d.seed, help="random seed (latents, random masks)")
     p.add_argument("--device", default=d.device, help=f"auto | cpu | cuda | cuda:N (default {d.device})")
     p.add_argument("--map-start", default=d.map_start,
-                   help="map: start from the fill procedure (default) or a baseline NAME[:key=value,...] "
-                        "fitted on --data's training split, e.g. st_gaussian:half_width=8,ridge_cm2=1e-4")
+                   help=f"map: start from a baseline NAME[:key=value,...] fitted on --data's training split "
+                        f"(default {d.map_start}, the start map's settings were chosen from) or the fill procedure (fill)")
     p.add_argument("--data", default=d.data, help="prepared folder (its training split fits a --map-start baseline)")
     p.add_argument("--map-steps", type=int, default=d.map_steps, help="map: Adam iterations")
     p.add_argument("--map-lr", type=float, default=d.map_lr, help="map: Adam step size, cm")
