@@ -232,7 +232,8 @@ def test_reconstruct_command_map_from_a_baseline_with_foot_lock_and_bvh(tmp_path
     assert main(args[:-4] + args[-2:] + ["--out", str(out)]) == 2  # so does the default start
     assert "st_gaussian is fitted on training data" in capsys.readouterr().err
     assert not out.exists()
-    assert main(args + ["--data", str(tmp_path / "prep"), "--foot-lock", "--bvh", str(bvh), "--out", str(out)]) == 0
+    assert main(args + ["--data", str(tmp_path / "prep"), "--foot-lock", "--bvh", str(bvh), "--map-bf16",
+                        "--out", str(out)]) == 0
     seq = load_sequence(out)
     assert seq.header["settings"]["procedure"] == "map" and "foot_lock" in seq.header
     assert np.isfinite(seq.clips).all() and np.array_equal(seq.clips[..., 63:], data[:2, :, 63:])

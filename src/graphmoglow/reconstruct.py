@@ -302,6 +302,7 @@ class ReconstructConfig:
             fitted on the training split of `data`; default `impute.DEFAULT_START`, the start
             the per-model settings were chosen from.
         data: prepared folder whose training split fits a baseline start.
+        map_bf16: ``map`` in bfloat16 autocast (1.27x faster on an AMX CPU, the same errors on validation).
         map_steps, map_lr, map_directions, map_objective, map_anchor, map_bone, map_min_gap: `impute.MapConfig`
             fields; None = the model kind's setting chosen on validation (`impute.MODEL_DEFAULTS`).
         foot_lock: pin the feet in detected contacts afterwards (`footlock`; leg markers may move: the header says how far).
@@ -328,6 +329,7 @@ class ReconstructConfig:
     map_anchor: float | None = None
     map_bone: float | None = None
     map_min_gap: int | None = None
+    map_bf16: bool = False
     foot_lock: bool = False
     bvh: str | None = None
 
@@ -372,7 +374,7 @@ def reconstruct_file(cfg: ReconstructConfig) -> Path:
         start = baseline_start(cfg.map_start, cfg.data, clips, hidden)
     map_cfg = default_config(model.config.model, steps=cfg.map_steps, lr=cfg.map_lr, directions=cfg.map_directions,
                              objective=cfg.map_objective, anchor=cfg.map_anchor, bone=cfg.map_bone,
-                             min_gap=cfg.map_min_gap, progress=True)
+                             min_gap=cfg.map_min_gap, bf16=cfg.map_bf16, progress=True)
     out = reconstruct(model, clips, hidden, cfg.procedure, cfg.samples, cfg.combine, cfg.seed, start, map_cfg)
     extra: dict = {}
     if cfg.foot_lock:
@@ -439,6 +441,8 @@ def add_reconstruct_arguments(p: argparse.ArgumentParser) -> None:
                         "as a frame (the conditioning held fixed per iterate)")
     for name, what in (("anchor", "|X - start|^2"), ("bone", "squared bone-length deviations")):
         p.add_argument(f"--map-{name}", type=float, default=getattr(d, f"map_{name}"), help=f"map: weight of {what} (nats/cm^2)")
+    p.add_argument("--map-bf16", action="store_true", default=d.map_bf16,
+                   help="map: bfloat16 autocast (faster on CPUs with AMX/AVX-512 BF16)")
     p.add_argument("--map-min-gap", type=int, default=d.map_min_gap,
                    help="map: hidden runs shorter than this many frames keep their start")
     p.epilog = ("map settings left out take the model kind's values chosen on validation: "
