@@ -44,7 +44,8 @@ def test_report_markdown_rows():
            "seconds": 1.5, "changed_outside_mask": 0}
     rows = {("mg", "none"): SettingRow(_summary(6.0, 3.0) | {"seconds": 2.0, "finite": True}),
             ("mg", "right_arm"): SettingRow(_summary(5.0, 2.0) | {"seconds": 2.0, "finite": True},
-                                            {"paper": rec, "fill_best": rec | {"changed_outside_mask": 2}})}
+                                            {"paper": rec, "fill_best": rec | {"changed_outside_mask": 2},
+                                             "map": rec | {"hidden_marker_error_cm": 1.25}})}
     grid = GridResults({"-": "none", "RA": "right_arm"}, ["mg"], _summary(3.0, 0.5),
                        {"walk": _summary(3.0, 0.5) | {"n": 4}}, {"mg": {"walk": _summary(4.0, 1.0) | {"n": 4}}},
                        rows, {"right_arm": {"linear": rec}})
@@ -57,9 +58,9 @@ def test_report_markdown_rows():
     assert "| MG | 6 | 0.06M | 0.700 | 0.750 | 63.4 |" in lines
     assert "| - | GT | 3.00 | 120 | 0.400 | 0.100 | 2.00 | 130 | 0.500 | 0.200 | 12.2 |" in lines
     assert "| walk | 4 | 3.00 / 120 / 130 | 4.00 / 120 / 130 |" in lines
-    # No reconstruction without hidden markers; fill_mean missing -> "-" cells.
-    assert "| - | MG | 3.000 | 0.500 | - | - | - | - | - | - | - |" in lines
-    assert "| RA | MG | 2.000 | 0.500 | 0.250 | 0.125 | 4.50 | 4.50 | 0.250 | - | - |" in lines
+    # No reconstruction without hidden markers; fill_mean missing -> "-" cells; map last.
+    assert "| - | MG | 3.000 | 0.500 | - | - | - | - | - | - | - | - | - |" in lines
+    assert "| RA | MG | 2.000 | 0.500 | 0.250 | 0.125 | 4.50 | 4.50 | 0.250 | - | - | 1.25 | 0.250 |" in lines
     assert "| RA | linear | 4.50 | 0.250 | 0.125 |" in lines
     # changed outside mask sums every reconstruction of the row.
     assert "| RA | MG | - | True | 2.0 | 1.5 | 1.5 | 2 |" in lines
