@@ -24,7 +24,7 @@ import torch
 from graphmoglow.baselines import make_filler
 from graphmoglow.checkpoint import load_checkpoint
 from graphmoglow.data import load_prepared
-from graphmoglow.impute import MapConfig, map_impute
+from graphmoglow.impute import DEFAULT_START, MapConfig, map_impute, parse_start
 from graphmoglow.masks import parse_mask
 from graphmoglow.metrics.errors import hidden_marker_error
 
@@ -72,7 +72,7 @@ def main() -> int:
     ap.add_argument("--every", type=int, default=3, help="use every k-th window of the split")
     ap.add_argument("--kinds", default="paper,gap0.5,gap1", help="paper and/or gapS (S seconds)")
     ap.add_argument("--settings", default=",".join(SETTINGS))
-    ap.add_argument("--start", default="st_gaussian:half_width=8,ridge_cm2=1e-4",
+    ap.add_argument("--start", default=DEFAULT_START,
                     help="baseline filler the optimisation starts from, NAME[:key=value,...]")
     ap.add_argument("--lr", default="0.1,0.3", help="Adam step sizes (cm)")
     ap.add_argument("--directions", default="both")
@@ -92,8 +92,7 @@ def main() -> int:
     clips = data.windows(args.split)[:: args.every].astype(np.float32)
     n, t_len, _ = clips.shape
     m = skel.n_joints
-    name, _, opts = args.start.partition(":")
-    kwargs = {k: json.loads(v) for k, v in (o.split("=") for o in opts.split(",") if o)}
+    name, kwargs = parse_start(args.start)
     start_filler = make_filler(name, **kwargs).fit(data.clips("train"))
     budgets = tuple(int(b) for b in args.budgets.split(","))
     rows = []

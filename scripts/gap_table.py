@@ -33,7 +33,7 @@ import torch
 from graphmoglow.baselines import make_filler
 from graphmoglow.checkpoint import load_checkpoint, resolve_checkpoint
 from graphmoglow.data import load_prepared
-from graphmoglow.impute import default_config, map_impute
+from graphmoglow.impute import DEFAULT_START, default_config, map_impute, parse_start
 from graphmoglow.metrics.bones import bone_analysis
 from graphmoglow.metrics.errors import hidden_marker_error
 from graphmoglow.metrics.footsteps import foot_skating
@@ -169,7 +169,7 @@ def main() -> int:
         models[name] = (model, info["step"])
     methods = a.methods.split(",")
     train = data.clips("train")
-    fixed = {"st_gaussian": {"half_width": 8, "ridge_cm2": 1e-4}}
+    fixed = dict([parse_start(DEFAULT_START)])  # the start map's settings were chosen from
     fitted = {b: make_filler(b, **fixed.get(b, {})).fit(train) for b in BASELINE_METHODS
               if (b in methods or b == "st_gaussian") and b != "td_pca"}
     rows: list[dict] = []

@@ -355,8 +355,13 @@ def reproduce(data_dir: str | Path, preset: str, out: str | Path, steps: int | N
 
     baselines: dict[str, dict[str, ReconstructionSummary]] = {}
     masks: dict[str, np.ndarray] = {}
+    fills: dict[tuple[str, str], np.ndarray] = {}
 
-    def fitted_baseline(b: str, spec: str) -> Any:
+    def baseline_fill(b: str, spec: str) -> np.ndarray:
+        """Baseline `b`'s fill of the test sequences under `spec`; the spatio-temporal Gaussian's
+        is kept, since it is also `map`'s start (computed once)."""
+        if (b, spec) in fills:
+            return fills[b, spec]
         filler = make_filler(b)
         if b in ("pca", "gaussian", "st_gaussian", "td_pca"):
             # Parameters chosen on validation windows masked as the test ones are: the
@@ -364,8 +369,13 @@ def reproduce(data_dir: str | Path, preset: str, out: str | Path, steps: int | N
             # window on this problem, not on markers hidden throughout).
             vmask = parse_mask(spec, skel).build(len(val_windows), val_windows.shape[1], skel.n_joints,
                                                  seed=seed + 1, default_span=(0, h))
-            return filler.fit(train_windows, val_windows, vmask)
-        return filler.fit(train_windows)
+            filler.fit(train_windows, val_windows, vmask)
+        else:
+            filler.fit(train_windows)
+        rec = filler.fill(truth.copy(), masks[spec])
+        if b == "st_gaussian":
+            fills[b, spec] = rec
+        return rec
 
     for spec in SETTINGS.values():
         if spec == "none":
@@ -376,20 +386,13 @@ def reproduce(data_dir: str | Path, preset: str, out: str | Path, steps: int | N
         for b in GRID_BASELINES:
             def run_baseline(b: str = b, full_mask: np.ndarray = full_mask, spec: str = spec) -> ReconstructionSummary:
                 log_line(f"baseline {b} {spec}")
-                rec = fitted_baseline(b, spec).fill(truth.copy(), full_mask)
+                rec = baseline_fill(b, spec)
                 return recon_summary(rec, truth, full_mask, h, skel, fps)
 
             baselines.setdefault(spec, {})[b] = _cached(cache / f"baseline_{b}_{spec}.json", run_baseline)
 
     # `map` (`impute`): the model kind's settings chosen on validation, started from the
     # spatio-temporal Gaussian above; kinds whose setting is 0 steps (the start itself) are left out.
-    starts: dict[str, np.ndarray] = {}
-
-    def map_start(spec: str) -> np.ndarray:  # one start per setting, shared by the models
-        if spec not in starts:
-            starts[spec] = fitted_baseline("st_gaussian", spec).fill(truth.copy(), masks[spec])
-        return starts[spec]
-
     for model_name, (model, _) in loaded.items():
         map_cfg = default_config(model.config.model, bf16=bf16)
         if not map_procedure or map_cfg.steps == 0:
@@ -398,7 +401,7 @@ def reproduce(data_dir: str | Path, preset: str, out: str | Path, steps: int | N
             def run_map(model: Any = model, full_mask: np.ndarray = full_mask, spec: str = spec,
                         key: str = f"{model_name}_{spec}", cfg: Any = map_cfg) -> ReconstructionSummary:
                 log_line(f"reconstruct {key} (map, {cfg.steps} steps from st_gaussian)")
-                start = map_start(spec)
+                start = baseline_fill("st_gaussian", spec)
                 t_start = time.perf_counter()
                 rec = reconstruct(model, truth, full_mask, procedure="map", start=start, map_config=cfg)
                 return recon_summary(rec, truth, full_mask, h, skel, fps) | {

@@ -339,22 +339,30 @@ def _optimise(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndarr
     return uncrop(pose), obj0.cpu().numpy(), best_obj.cpu().numpy(), iters, {k: uncrop(v) for k, v in snaps.items()}
 
 
-def baseline_start(spec: str, data_dir: str | None, clips: np.ndarray, hidden: np.ndarray) -> np.ndarray:
-    """A baseline fill (NAME[:key=value,...]) fitted on the training split of `data_dir`."""
+def parse_start(spec: str) -> tuple[str, dict]:
+    """A baseline start NAME[:key=value,...] (values in JSON) -> (name, keyword arguments)."""
     import json
 
-    from .baselines import BASELINES, make_filler
-    from .data import load_prepared
+    from .baselines import BASELINES
 
     name, _, opts = spec.partition(":")
     if name not in BASELINES:
         raise GraphMoGlowError(f"--map-start {spec!r}: use fill or one of {', '.join(BASELINES)}")
-    if not data_dir:
-        raise GraphMoGlowError(f"--map-start {name} is fitted on training data: give --data DIR (a prepared folder), "
-                               "or --map-start fill")
     try:
         kwargs = {k: json.loads(v) for k, v in (o.split("=", 1) for o in opts.split(",") if o)}
     except (ValueError, json.JSONDecodeError):
         raise GraphMoGlowError(f"--map-start {spec!r}: options are key=value[,key=value]") from None
+    return name, kwargs
+
+
+def baseline_start(spec: str, data_dir: str | None, clips: np.ndarray, hidden: np.ndarray) -> np.ndarray:
+    """A baseline fill (NAME[:key=value,...]) fitted on the training split of `data_dir`."""
+    from .baselines import make_filler
+    from .data import load_prepared
+
+    name, kwargs = parse_start(spec)
+    if not data_dir:
+        raise GraphMoGlowError(f"--map-start {name} is fitted on training data: give --data DIR (a prepared folder), "
+                               "or --map-start fill")
     filler = make_filler(name, **kwargs).fit(load_prepared(data_dir).clips("train"))
     return filler.fill(np.where(np.isnan(clips), 0.0, clips), hidden)
