@@ -55,7 +55,7 @@ def render(metas: list[dict]) -> str:
         errs = {int(b): e for b, e in r["error_cm_by_steps"].items()}
         last = errs[max(errs)] if errs else None
         out.append(f"| {r['setting']}, {r['kind']} | {r['start_cm']:.3f} | {r['lr']} | {r.get('objective', 'joint')} | "
-                   f"{r['anchor']} | {r['bone']} | " + " | ".join(f"{errs[b]:.3f}" if b in errs else "" for b in budgets)
+                   f"{r['anchor']}{' (gaussian)' if r.get('anchor_metric') == 'gaussian' else ''} | {r['bone']} | " + " | ".join(f"{errs[b]:.3f}" if b in errs else "" for b in budgets)
                    + " | " + ("" if last is None else f"{last / r['start_cm']:.2f}") + " |")
     return "\n".join(out)
 
@@ -78,6 +78,8 @@ def main() -> int:
     ap.add_argument("--directions", default="both")
     ap.add_argument("--objective", default="joint", help="joint and/or local, comma-separated")
     ap.add_argument("--anchor", default="0", help="weights of |X - start|^2 (nats/cm^2), comma-separated")
+    ap.add_argument("--anchor-metric", default="euclidean",
+                    help="euclidean and/or gaussian (the st_gaussian start's precision), comma-separated")
     ap.add_argument("--bone", default="0", help="weights of the bone-length prior (nats/cm^2), comma-separated")
     ap.add_argument("--min-gap", type=int, default=0, help="interior runs shorter than this keep their start")
     ap.add_argument("--budgets", default="10,20,40,60")
@@ -96,32 +98,44 @@ def main() -> int:
     start_filler = make_filler(name, **kwargs).fit(data.clips("train"))
     budgets = tuple(int(b) for b in args.budgets.split(","))
     rows = []
+    out_path = Path(args.out)
+
+    def save(rows: list[dict]) -> None:
+        meta = {"checkpoint": str(Path(args.checkpoint).resolve()), "step": info["step"], "split": args.split,
+                "every": args.every, "torch_threads": torch.get_num_threads(), "rows": rows}
+        out_path.parent.mkdir(parents=True, exist_ok=True)
+        out_path.with_suffix(".tmp").write_text(json.dumps(meta, indent=1))
+        out_path.with_suffix(".tmp").replace(out_path)
     for kind in args.kinds.split(","):
         for spec in args.settings.split(","):
             hidden = masks_for(kind, spec, n, t_len, m, h, skel, fps, args.seed)
-            start = start_filler.fill(clips, hidden)
+            if "gaussian" in args.anchor_metric.split(","):
+                start, precision = start_filler.fill_with_precision(clips, hidden)
+            else:
+                start, precision = start_filler.fill(clips, hidden), None
             base = hidden_marker_error(start, clips, hidden)["mean_cm"]
-            grid = [(float(lr), dirs, ob, float(an), float(bo)) for lr in args.lr.split(",")
+            grid = [(float(lr), dirs, ob, float(an), metric, float(bo)) for lr in args.lr.split(",")
                     for dirs in args.directions.split(",") for ob in args.objective.split(",")
-                    for an in args.anchor.split(",") for bo in args.bone.split(",")]
-            for lr, directions, objective, anchor, bone in grid:
+                    for an in args.anchor.split(",") for metric in args.anchor_metric.split(",")
+                    for bo in args.bone.split(",")]
+            for lr, directions, objective, anchor, metric, bone in grid:
                 cfg = MapConfig(steps=max(budgets), lr=lr, directions=directions, objective=objective, anchor=anchor,
-                                bone=bone, min_gap=args.min_gap, tol=-1.0, bf16=args.bf16)
+                                anchor_metric=metric, bone=bone, min_gap=args.min_gap, tol=-1.0, bf16=args.bf16)
                 t0 = time.perf_counter()
-                out, rep = map_impute(model, clips, hidden, start, cfg, record=tuple(b - 1 for b in budgets))
+                out, rep = map_impute(model, clips, hidden, start, cfg, record=tuple(b - 1 for b in budgets),
+                                      start_precision=precision)
                 wall = time.perf_counter() - t0
                 errs = {b: hidden_marker_error(rep.snapshots[b - 1], clips, hidden)["mean_cm"] for b in budgets}
                 row = {"kind": kind, "setting": spec, "start": args.start, "start_cm": base, "lr": lr,
-                       "directions": directions, "objective": objective, "anchor": anchor, "bone": bone, "min_gap": args.min_gap,
+                       "directions": directions, "objective": objective, "anchor": anchor,
+                       "anchor_metric": metric, "bone": bone, "min_gap": args.min_gap,
                        "error_cm_by_steps": errs, "wall_s": wall, "n_windows": n,
                        "objective_gain_nats": float(np.mean(rep.final_objective - rep.start_objective))}
                 rows.append(row)
-                print(f"{kind:7s} {spec:20s} start {base:.3f} | lr {lr:<4} {directions:7s} {objective:5s} a {anchor:<5g} b {bone:<5g} | "
+                save(rows)  # after every row: a stopped run keeps what it measured
+                print(f"{kind:7s} {spec:20s} start {base:.3f} | lr {lr:<4} {directions:7s} {objective:5s} a {anchor:<5g}{metric[0]} b {bone:<5g} | "
                       + " ".join(f"{b}:{e:.3f}" for b, e in errs.items()) + f" | {wall:.0f} s", flush=True)
-    meta = {"checkpoint": str(Path(args.checkpoint).resolve()), "step": info["step"], "split": args.split,
-            "every": args.every, "torch_threads": torch.get_num_threads(), "rows": rows}
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(meta, indent=1))
+    save(rows)
     return 0
 
 

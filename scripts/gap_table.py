@@ -217,8 +217,11 @@ def main() -> int:
                     add(kind, joints, "fill", name, score(filled, truth, hidden, skel, fps), time.perf_counter() - t0)
                 cfg = default_config(model.config.model, bf16=a.bf16 or None)
                 if "map" in methods and cfg.steps > 0:
-                    t0 = time.perf_counter()
-                    filled, _ = map_impute(model, truth, hidden, start, cfg)
+                    t0 = time.perf_counter()  # map's time includes its start's precision, not the start
+                    precision = None
+                    if cfg.anchor_metric == "gaussian":
+                        precision = fitted["st_gaussian"].fill_with_precision(truth, hidden)[1]
+                    filled, _ = map_impute(model, truth, hidden, start, cfg, start_precision=precision)
                     add(kind, joints, "map", name, score(filled, truth, hidden, skel, fps), time.perf_counter() - t0)
             save()
     print(render(json.loads(out.read_text())))

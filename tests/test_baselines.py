@@ -240,6 +240,36 @@ def test_st_gaussian_is_the_direct_conditional_of_the_shrunk_window(rng):
         np.testing.assert_allclose(out[0, t, :p3][np.repeat(mask[0, t], 3)], want, rtol=1e-9, atol=1e-9)
 
 
+def test_st_gaussian_precision_is_the_inverse_conditional_covariance_of_the_frame(rng):
+    train, test = ar1_clips(rng, 20, 200, 0.6), ar1_clips(rng, 1, 12, 0.6)
+    mask = rng.random((1, 12, M)) < 0.4
+    mask[0, 5] = False  # a frame with nothing hidden has no block
+    filler = make_filler("st_gaussian", half_width=2, ridge_cm2=0.5).fit(train)
+    out, prec = filler.fill_with_precision(test, mask)
+    assert np.array_equal(out, filler.fill(test, mask))
+    mean, cov = filler.window_stats(2)
+    p3 = 3 * M
+    for t in range(12):  # the model is N(mu, S + r I): Cov(x_u | x_o) = C_uu - C_uo C_oo^-1 C_ou
+        if not mask[0, t].any():
+            assert prec.group[0, t] == -1
+            continue
+        lo, hi = max(t - 2, 0), min(t + 2, 11)
+        e = np.zeros(5 * p3, bool)
+        e[(lo - t + 2) * p3 : (hi - t + 3) * p3] = True
+        c = cov[np.ix_(e, e)] + 0.5 * np.eye(e.sum())
+        u = np.repeat(mask[0, lo : hi + 1], 3, axis=-1).ravel()
+        cond = c[np.ix_(u, u)] - c[np.ix_(u, ~u)] @ np.linalg.solve(c[np.ix_(~u, ~u)], c[np.ix_(~u, u)])
+        centre = np.zeros(len(u), bool)
+        centre[(t - lo) * p3 : (t - lo + 1) * p3] = np.repeat(mask[0, t], 3)
+        want = np.linalg.inv(cond[np.ix_(centre[u], centre[u])])
+        cols = np.repeat(mask[0, t], 3)
+        block = prec.blocks[prec.group[0, t]]
+        np.testing.assert_allclose(block[np.ix_(cols, cols)], want, rtol=1e-7, atol=1e-9)
+        assert not block[~cols].any() and not block[:, ~cols].any()
+    with pytest.raises(GraphMoGlowError, match="no precision"):
+        make_filler("td_pca", half_width=1, k=3).fit(train).fill_with_precision(test, mask)
+
+
 @pytest.mark.parametrize("name", TEMPORAL)
 def test_temporal_fillers_any_mask_pattern(rng, name):
     train = moving_average_clips(rng, 10, 50)

@@ -155,3 +155,37 @@ def test_min_gap_keeps_the_start_on_short_gaps_and_optimises_the_rest():
     assert np.array_equal(res[:, 10:12, 5], st[:, 10:12, 5])        # 2 frames < 3: the start
     assert not np.array_equal(res[:, 0:4, 18:21], st[:, 0:4, 18:21])  # 4 frames: optimised
     assert np.array_equal(res[~hidden], split(clips)[0][~hidden])
+
+
+def test_gaussian_anchor_with_precision_2i_is_the_euclidean_anchor():
+    from graphmoglow.baselines import FramePrecision
+
+    model, data = tiny_model("mg")
+    clips, hidden, start = _take(model, data)
+    n, t_len, m = hidden.shape
+    group = np.where(hidden.any(axis=2), 0, -1)
+    prec = FramePrecision(group, 2.0 * np.eye(3 * m)[None])  # 1/2 d^T (2 I) d = |d|^2
+    euclid, rep_e = map_impute(model, clips, hidden, start, MapConfig(steps=8, lr=0.3, anchor=0.5))
+    gauss, rep_g = map_impute(model, clips, hidden, start,
+                              MapConfig(steps=8, lr=0.3, anchor=0.5, anchor_metric="gaussian"), start_precision=prec)
+    assert np.allclose(gauss, euclid, atol=1e-4)
+    assert np.allclose(rep_g.final_objective, rep_e.final_objective, rtol=1e-5, atol=1e-3)
+    # A sharper precision holds the result nearer its start.
+    sharp, _ = map_impute(model, clips, hidden, start, MapConfig(steps=8, lr=0.3, anchor=0.5, anchor_metric="gaussian"),
+                          start_precision=FramePrecision(group, 2e4 * np.eye(3 * m)[None]))
+    moved = lambda out: np.abs(split(out)[0][hidden] - split(start)[0][hidden]).mean()  # noqa: E731
+    assert moved(sharp) < 0.5 * moved(euclid)
+
+
+def test_gaussian_anchor_needs_a_fitting_precision():
+    from graphmoglow.baselines import FramePrecision
+
+    model, data = tiny_model("mg")
+    clips, hidden, start = _take(model, data)
+    cfg = MapConfig(steps=2, anchor=0.5, anchor_metric="gaussian")
+    with pytest.raises(GraphMoGlowError, match="precision"):
+        map_impute(model, clips, hidden, start, cfg)
+    with pytest.raises(GraphMoGlowError, match="does not fit"):
+        map_impute(model, clips, hidden, start, cfg, start_precision=FramePrecision(np.zeros((1, 2), int), np.eye(3)[None]))
+    with pytest.raises(GraphMoGlowError, match="anchor metric"):
+        MapConfig(anchor_metric="mahalanobis").validate()

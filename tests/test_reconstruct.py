@@ -232,6 +232,14 @@ def test_reconstruct_command_map_from_a_baseline_with_foot_lock_and_bvh(tmp_path
     assert main(args[:-4] + args[-2:] + ["--out", str(out)]) == 2  # so does the default start
     assert "st_gaussian is fitted on training data" in capsys.readouterr().err
     assert not out.exists()
+    gauss = ["--map-anchor", "1", "--map-anchor-metric", "gaussian"]
+    assert main(args[:-4] + ["--map-start", "fill"] + args[-2:] + gauss + ["--out", str(out)]) == 2
+    assert "needs a st_gaussian --map-start" in capsys.readouterr().err  # the gaussian anchor's precision
+    assert main(args[:-4] + ["--map-start", "linear"] + args[-2:] + gauss + ["--data", str(tmp_path / "prep"),
+                                                                              "--out", str(out)]) == 2
+    assert "no precision" in capsys.readouterr().err and not out.exists()
+    assert main(args + gauss + ["--data", str(tmp_path / "prep"), "--out", str(out)]) == 0
+    assert load_sequence(out).header["settings"]["map_anchor_metric"] == "gaussian"
     assert main(args + ["--data", str(tmp_path / "prep"), "--foot-lock", "--bvh", str(bvh), "--map-bf16",
                         "--out", str(out)]) == 0
     seq = load_sequence(out)

@@ -43,6 +43,7 @@ solve per distinct pattern, not per frame.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Iterable, Sequence
 
 import numpy as np
@@ -61,6 +62,21 @@ RIDGES_CM2 = (1e-4, 1e-3, 1e-2, 1e-1, 1.0, 10.0)
 TD_PCA_KS = (5, 10, 20, 40, 80, 120)
 PCA_KS = (1, 2, 3, 4, 5, 6, 8, 10, 12, 15, 20, 25, 30, 40, 50, 60, 80)
 Training = np.ndarray | Sequence[np.ndarray]
+
+
+@dataclass
+class FramePrecision:
+    """How sure ``st_gaussian`` is of its fill, per frame: the precision (cm^-2) of frame t's
+    hidden coordinates given the observed ones of its window (the inverse of their conditional
+    covariance, which depends only on the window's pattern of observed / hidden / outside).
+
+    Attributes:
+        group: (N, T) int64, the block of each frame; -1 where nothing is hidden.
+        blocks: (G, 3M, 3M) float64, zero outside the frame's hidden coordinates.
+    """
+
+    group: np.ndarray
+    blocks: np.ndarray
 
 
 def _check(clips: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
@@ -236,6 +252,7 @@ class _WindowFiller(Filler):
         self.validation: dict[tuple, float] = {}
         self._poses: list[np.ndarray] | None = None  # training poses; _cache: what they give
         self._cache: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+        self._precision: tuple[list, np.ndarray] | None = None  # set by fill_with_precision
 
     def fit(self, train: Training, val: np.ndarray | None = None, val_mask: np.ndarray | None = None) -> "Filler":
         """Keep the training poses; `val` (N, T, D), `val_mask` (N, T, M) choose parameters left None."""
@@ -274,6 +291,22 @@ class _WindowFiller(Filler):
         `obs`, `target`: (L·3M,) bool over the stacked vector; `exists`: (L,) frames in the sequence."""
         raise NotImplementedError
 
+    def _window_precision(self, obs: np.ndarray, target: np.ndarray, exists: np.ndarray) -> np.ndarray:
+        """Precision (n_target, n_target) of frame t's hidden coordinates given the window's
+        observed ones (arguments as `_window_predict`); only fillers with a density have one."""
+        raise GraphMoGlowError(f"the {self.name} baseline has no precision; use st_gaussian")
+
+    def fill_with_precision(self, clips: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, FramePrecision]:
+        """`fill`, and the precision of each frame's fill (`FramePrecision`)."""
+        _, mask_checked, m = _check(clips, mask)
+        self._precision = ([], np.full(mask_checked.shape[:2], -1, dtype=np.int64))
+        try:
+            out = self.fill(clips, mask)
+            blocks, group = self._precision
+        finally:
+            self._precision = None
+        return out, FramePrecision(group, np.stack(blocks) if blocks else np.zeros((0, 3 * m, 3 * m)))
+
     def _fill_pose(self, out: np.ndarray, mask: np.ndarray, m: int) -> None:
         if self._require_fit().shape[0] != 3 * m:
             raise GraphMoGlowError(f"fitted on {self.mean_pose.shape[0] // 3} joints, clips have {m}")
@@ -298,6 +331,12 @@ class _WindowFiller(Filler):
             target[h * p3 + cols] = True
             x = values[s[:, None], f[:, None] + offsets].reshape(len(rows), -1)[:, obs]
             out[s[:, None], f[:, None], cols] = self._window_predict(x, obs, target, pattern[:, 0] != _OUTSIDE)
+            if self._precision is not None:
+                blocks, group = self._precision
+                block = np.zeros((p3, p3))
+                block[np.ix_(cols, cols)] = self._window_precision(obs, target, pattern[:, 0] != _OUTSIDE)
+                group[s, f] = len(blocks)
+                blocks.append(block)
 
 
 class SpatioTemporalGaussianFiller(_WindowFiller):
@@ -345,6 +384,15 @@ class SpatioTemporalGaussianFiller(_WindowFiller):
         rows = prec[u]  # P_u. ; P_uo (x_o - mu_o) = P_u. x as x is 0 where unobserved
         z = np.linalg.solve(rows[:, u], rows @ x.T)  # (n_u, F)
         return mean[t] - z[t[u]].T
+
+    def _window_precision(self, obs: np.ndarray, target: np.ndarray, exists: np.ndarray) -> np.ndarray:
+        _, prec = self._window_model(exists)
+        e = np.repeat(exists, len(obs) // len(exists))
+        u = np.flatnonzero(~obs[e])
+        pick = target[e][u]
+        cov = np.linalg.inv(prec[np.ix_(u, u)])[np.ix_(pick, pick)]  # conditional covariance of the target
+        out = np.linalg.inv((cov + cov.T) / 2)
+        return (out + out.T) / 2
 
 
 class TimeDelayPCAFiller(_WindowFiller):

@@ -356,6 +356,7 @@ def reproduce(data_dir: str | Path, preset: str, out: str | Path, steps: int | N
     baselines: dict[str, dict[str, ReconstructionSummary]] = {}
     masks: dict[str, np.ndarray] = {}
     fills: dict[tuple[str, str], np.ndarray] = {}
+    precisions: dict[str, Any] = {}  # the st_gaussian fill's `FramePrecision` per setting (map's gaussian anchor)
 
     def baseline_fill(b: str, spec: str) -> np.ndarray:
         """Baseline `b`'s fill of the test sequences under `spec`; the spatio-temporal Gaussian's
@@ -372,9 +373,11 @@ def reproduce(data_dir: str | Path, preset: str, out: str | Path, steps: int | N
             filler.fit(train_windows, val_windows, vmask)
         else:
             filler.fit(train_windows)
-        rec = filler.fill(truth.copy(), masks[spec])
         if b == "st_gaussian":
+            rec, precisions[spec] = filler.fill_with_precision(truth.copy(), masks[spec])
             fills[b, spec] = rec
+        else:
+            rec = filler.fill(truth.copy(), masks[spec])
         return rec
 
     for spec in SETTINGS.values():
@@ -403,7 +406,8 @@ def reproduce(data_dir: str | Path, preset: str, out: str | Path, steps: int | N
                 log_line(f"reconstruct {key} (map, {cfg.steps} steps from st_gaussian)")
                 start = baseline_fill("st_gaussian", spec)
                 t_start = time.perf_counter()
-                rec = reconstruct(model, truth, full_mask, procedure="map", start=start, map_config=cfg)
+                rec = reconstruct(model, truth, full_mask, procedure="map", start=start, map_config=cfg,
+                                  start_precision=precisions[spec])
                 return recon_summary(rec, truth, full_mask, h, skel, fps) | {
                     "seconds": time.perf_counter() - t_start, "changed_outside_mask": changed_outside_mask(rec, truth, full_mask)}
 

@@ -14,7 +14,11 @@ ascent on it through the flow, every observed entry and every control fixed:
   reversed take (`features.reverse`, with the true step into the cropped window where the take
   has one), which gives the first H frames -- conditioning only in the forward term -- a
   likelihood of their own;
-* priors (optional): ``anchor`` * |X - start|^2 (cm^2) keeps the solution near its start,
+* priors (optional): ``anchor`` * |X - start|^2 (cm^2) keeps the solution near its start --
+  or, with ``anchor_metric="gaussian"`` and a spatio-temporal Gaussian start, ``anchor`` * 1/2
+  (X - start)^T Lambda (X - start) with Lambda that Gaussian's precision of each frame's hidden
+  coordinates given its window (`baselines.FramePrecision`): the start's own log-density,
+  tight where the interpolation is sure (short gaps) and loose where it is not;
   ``bone`` * sum of squared bone-length deviations (cm^2) from each take's observed bone
   lengths keeps the skeleton rigid;
 * ``objective="local"``: the history each frame is conditioned on is held fixed at the current
@@ -50,6 +54,7 @@ from .features import n_joints_of, reverse, split
 
 DIRECTIONS = ("forward", "both")
 OBJECTIVES = ("joint", "local")
+ANCHOR_METRICS = ("euclidean", "gaussian")
 
 #: Per-model settings, chosen on the Bandai validation split for the 30-minute ``cpu``-preset
 #: checkpoints from a spatio-temporal Gaussian start (docs/RESULTS.md, "Round 4";
@@ -89,7 +94,9 @@ class MapConfig:
             is a frame and where it conditions later frames) or "local" (the conditioning is
             held fixed at each iterate, so a hidden entry is scored only as a frame: by the
             forward model given its past and, with "both", the reverse model given its future).
-        anchor: weight (nats per cm^2) of |X - start|^2.
+        anchor: weight (nats per cm^2) of |X - start|^2 ("euclidean"), or of the start's own
+            negative log-density 1/2 (X - start)^T Lambda (X - start) ("gaussian").
+        anchor_metric: "euclidean" or "gaussian" (needs `map_impute`'s ``start_precision``).
         bone: weight (nats per cm^2) of the squared bone-length deviations.
         min_gap: interior hidden runs of a marker (observed on both sides) shorter than this
             many frames keep their start: on short gaps an interpolation from both sides beats
@@ -107,6 +114,7 @@ class MapConfig:
     directions: str = "both"
     objective: str = "joint"
     anchor: float = 0.0
+    anchor_metric: str = "euclidean"
     bone: float = 0.0
     min_gap: int = 0
     tol: float = 1e-4
@@ -120,6 +128,9 @@ class MapConfig:
             raise GraphMoGlowError(f"map directions must be one of {', '.join(DIRECTIONS)}, got {self.directions!r}")
         if self.objective not in OBJECTIVES:
             raise GraphMoGlowError(f"map objective must be one of {', '.join(OBJECTIVES)}, got {self.objective!r}")
+        if self.anchor_metric not in ANCHOR_METRICS:
+            raise GraphMoGlowError(f"map anchor metric must be one of {', '.join(ANCHOR_METRICS)}, "
+                                   f"got {self.anchor_metric!r}")
         if self.steps < 0 or self.lr <= 0 or self.batch_size < 1 or self.patience < 1:
             raise GraphMoGlowError("map needs steps >= 0, lr > 0, batch_size >= 1, patience >= 1")
         if self.anchor < 0 or self.bone < 0:
@@ -173,7 +184,8 @@ def _bone_pairs(parents: Any) -> tuple[np.ndarray, np.ndarray]:
 
 
 def map_impute(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndarray,
-               config: MapConfig | None = None, record: tuple[int, ...] = ()) -> tuple[np.ndarray, MapReport]:
+               config: MapConfig | None = None, record: tuple[int, ...] = (),
+               start_precision: Any = None) -> tuple[np.ndarray, MapReport]:
     """Fill the hidden markers of `clips` by maximising the take's log-likelihood.
 
     Arguments:
@@ -184,6 +196,8 @@ def map_impute(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndar
         config: `MapConfig`.
         record: iterations at which to keep the best iterate so far (``report.snapshots``):
             one run then scores several iteration budgets (for choosing `steps` on validation).
+        start_precision: `baselines.FramePrecision` of the start (``st_gaussian``'s
+            ``fill_with_precision`` under the same `hidden`), for ``anchor_metric="gaussian"``.
 
     Returns the filled clips (observed entries and controls bit-identical to `clips`) and a
     `MapReport`.
@@ -200,6 +214,13 @@ def map_impute(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndar
         raise GraphMoGlowError(f"map needs takes longer than the history ({h} frames), got {t_len}")
     if not np.isfinite(split(start)[0][hidden]).all():
         raise GraphMoGlowError("map: the start holds NaN/inf at hidden markers")
+    if cfg.anchor_metric == "gaussian" and cfg.anchor > 0:
+        if start_precision is None:
+            raise GraphMoGlowError("map: the gaussian anchor needs the start's precision (a st_gaussian start)")
+        if start_precision.group.shape != (n, t_len) or start_precision.blocks.shape[1:] != (3 * m, 3 * m):
+            raise GraphMoGlowError("map: the start's precision does not fit the clips")
+    else:
+        start_precision = None
     out = clips.copy()
     report = MapReport(np.zeros(n), np.zeros(n))
     kept = short_runs(hidden, cfg.min_gap)
@@ -226,8 +247,9 @@ def map_impute(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndar
     try:
         for b0 in batches:
             sl = slice(b0, min(n, b0 + cfg.batch_size))
+            prec = None if start_precision is None else (start_precision.group[sl], start_precision.blocks)
             filled, obj0, obj1, iters, snaps = _optimise(model, clips[sl], hidden[sl], start[sl], starts[sl],
-                                                         length, (child, parent), cfg, record)
+                                                         length, (child, parent), cfg, record, prec)
             _merge(out, sl, hidden, filled, m)
             for k, poses in snaps.items():
                 if k not in report.snapshots:
@@ -251,7 +273,8 @@ def _merge(out: np.ndarray, sl: slice, hidden: np.ndarray, poses: np.ndarray, m:
 
 
 def _optimise(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndarray, starts: np.ndarray,
-              length: int, bones: tuple[np.ndarray, np.ndarray], cfg: MapConfig, record: tuple[int, ...] = ()):
+              length: int, bones: tuple[np.ndarray, np.ndarray], cfg: MapConfig, record: tuple[int, ...] = (),
+              precision: tuple[np.ndarray, np.ndarray] | None = None):
     """One batch: returns the (B, T, M, 3) poses (filled where hidden), the start and final
     objectives per take, the iterations run and the recorded snapshots."""
     b, _, d = clips.shape
@@ -284,6 +307,12 @@ def _optimise(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndarr
     ref_len = torch.as_tensor(np.nan_to_num(ref_len, nan=0.0), device=dev, dtype=dt)
     bone_known = torch.as_tensor(seen.any(axis=1), device=dev)
     n_hidden = max(1, int(crop_hidden.sum()) * 3)
+    lam = None
+    if precision is not None:  # (B, L, 3M, 3M): each crop frame's block, zero where nothing is hidden
+        group, blocks = precision
+        blocks = np.concatenate([blocks, np.zeros((1, *blocks.shape[1:]))])  # index -1: the zero block
+        used, index = np.unique(group[rows, frames], return_inverse=True)
+        lam = torch.as_tensor(blocks[used], device=dev, dtype=dt)[torch.as_tensor(index.reshape(b, length), device=dev)]
 
     def objective(p: torch.Tensor) -> torch.Tensor:
         pose = torch.where(mask, p, obs)
@@ -294,7 +323,10 @@ def _optimise(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndarr
         if rev_control is not None:
             rev = torch.cat([flat.flip(1), rev_control], dim=-1)
             total = total + model.log_prob(rev, history_from=None if past is None else rev.detach()).sum(dim=1)
-        if cfg.anchor > 0:
+        if cfg.anchor > 0 and lam is not None:
+            step = ((p - x0) * mask).reshape(b, length, 3 * m)
+            total = total - cfg.anchor * 0.5 * torch.einsum("bli,blij,blj->b", step, lam, step)
+        elif cfg.anchor > 0:
             total = total - cfg.anchor * ((p - x0) ** 2 * mask).sum(dim=(1, 2, 3))
         if cfg.bone > 0:
             dev_len = (pose[:, :, child] - pose[:, :, parent]).norm(dim=-1) - ref_len[:, None]
@@ -355,8 +387,10 @@ def parse_start(spec: str) -> tuple[str, dict]:
     return name, kwargs
 
 
-def baseline_start(spec: str, data_dir: str | None, clips: np.ndarray, hidden: np.ndarray) -> np.ndarray:
-    """A baseline fill (NAME[:key=value,...]) fitted on the training split of `data_dir`."""
+def baseline_start(spec: str, data_dir: str | None, clips: np.ndarray, hidden: np.ndarray,
+                   precision: bool = False) -> tuple[np.ndarray, Any]:
+    """A baseline fill (NAME[:key=value,...]) fitted on the training split of `data_dir`, and
+    with `precision` its `baselines.FramePrecision` (None otherwise; ``st_gaussian`` only)."""
     from .baselines import make_filler
     from .data import load_prepared
 
@@ -364,5 +398,10 @@ def baseline_start(spec: str, data_dir: str | None, clips: np.ndarray, hidden: n
     if not data_dir:
         raise GraphMoGlowError(f"--map-start {name} is fitted on training data: give --data DIR (a prepared folder), "
                                "or --map-start fill")
+    if precision and name not in ("st_gaussian", "gaussian"):
+        raise GraphMoGlowError(f"--map-start {name} has no precision for the gaussian anchor: use st_gaussian")
     filler = make_filler(name, **kwargs).fit(load_prepared(data_dir).clips("train"))
-    return filler.fill(np.where(np.isnan(clips), 0.0, clips), hidden)
+    clips = np.where(np.isnan(clips), 0.0, clips)
+    if precision:
+        return filler.fill_with_precision(clips, hidden)
+    return filler.fill(clips, hidden), None

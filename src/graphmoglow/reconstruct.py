@@ -52,7 +52,7 @@ import numpy as np
 
 from .errors import GraphMoGlowError, InputFileError
 from .features import n_joints_of, reverse
-from .impute import DEFAULT_START, DIRECTIONS, MODEL_DEFAULTS, OBJECTIVES, baseline_start, default_config
+from .impute import ANCHOR_METRICS, DEFAULT_START, DIRECTIONS, MODEL_DEFAULTS, OBJECTIVES, baseline_start, default_config
 from .io.sequence import FALLBACK_FPS, load_sequence, save_sequence, sequence_header
 from .sampling import placement, to_numpy
 from .skeleton import Skeleton
@@ -170,6 +170,7 @@ def reconstruct(
     seed: int = 0,
     start: np.ndarray | None = None,
     map_config: Any = None,
+    start_precision: Any = None,
 ) -> np.ndarray:
     """Fill the hidden markers of clips (N, T, D) cm; hidden (N, T, M) True = missing.
 
@@ -183,6 +184,8 @@ def reconstruct(
         seed: seeds the latent draws; the same seed gives the same output.
         start: ``map`` only: (N, T, D) the fill to start from (default: the ``fill`` procedure).
         map_config: ``map`` only: an `impute.MapConfig` (None: the model kind's, `impute.default_config`).
+        start_precision: ``map`` only: the start's `baselines.FramePrecision` (a ``st_gaussian``
+            start's ``fill_with_precision``), for the gaussian anchor.
 
     Returns a copy of `clips` (float32, float64 for a float64 model) in which only the hidden
     pose entries are replaced (observed values and controls are bit-identical).
@@ -217,7 +220,7 @@ def reconstruct(
         observed = clips.copy()
         _poses(observed)[hidden] = 0.0  # never read: the hidden entries come from `start`
         filled, _ = map_impute(model, observed, hidden, np.asarray(start, dtype=np_dtype),
-                               map_config or default_config(model.config.model))
+                               map_config or default_config(model.config.model), start_precision=start_precision)
         out = clips.copy()
         _poses(out)[hidden] = _poses(filled)[hidden]
         return out
@@ -303,7 +306,7 @@ class ReconstructConfig:
             the per-model settings were chosen from.
         data: prepared folder whose training split fits a baseline start.
         map_bf16: ``map`` in bfloat16 autocast (1.27x faster on an AMX CPU, the same errors on validation).
-        map_steps, map_lr, map_directions, map_objective, map_anchor, map_bone, map_min_gap: `impute.MapConfig`
+        map_steps, map_lr, map_directions, map_objective, map_anchor, map_anchor_metric, map_bone, map_min_gap: `impute.MapConfig`
             fields; None = the model kind's setting chosen on validation (`impute.MODEL_DEFAULTS`).
         foot_lock: pin the feet in detected contacts afterwards (`footlock`; leg markers may move: the header says how far).
         bvh: also write the filled take (its first sequence) as BVH here.
@@ -327,6 +330,7 @@ class ReconstructConfig:
     map_directions: str | None = None
     map_objective: str | None = None
     map_anchor: float | None = None
+    map_anchor_metric: str | None = None
     map_bone: float | None = None
     map_min_gap: int | None = None
     map_bf16: bool = False
@@ -369,13 +373,18 @@ def reconstruct_file(cfg: ReconstructConfig) -> Path:
     if not hidden.any():
         raise GraphMoGlowError(f"{cfg.input}: nothing is missing; give --mask or --missing-from-input")
     t0 = time.perf_counter()
-    start = None
-    if cfg.procedure == "map" and cfg.map_start != "fill":
-        start = baseline_start(cfg.map_start, cfg.data, clips, hidden)
     map_cfg = default_config(model.config.model, steps=cfg.map_steps, lr=cfg.map_lr, directions=cfg.map_directions,
-                             objective=cfg.map_objective, anchor=cfg.map_anchor, bone=cfg.map_bone,
-                             min_gap=cfg.map_min_gap, bf16=cfg.map_bf16, progress=True)
-    out = reconstruct(model, clips, hidden, cfg.procedure, cfg.samples, cfg.combine, cfg.seed, start, map_cfg)
+                             objective=cfg.map_objective, anchor=cfg.map_anchor, anchor_metric=cfg.map_anchor_metric,
+                             bone=cfg.map_bone, min_gap=cfg.map_min_gap, bf16=cfg.map_bf16, progress=True)
+    start = precision = None
+    if cfg.procedure == "map":
+        gaussian = map_cfg.anchor_metric == "gaussian" and map_cfg.anchor > 0
+        if cfg.map_start != "fill":
+            start, precision = baseline_start(cfg.map_start, cfg.data, clips, hidden, precision=gaussian)
+        elif gaussian:
+            raise GraphMoGlowError("--map-anchor-metric gaussian needs a st_gaussian --map-start (and --data)")
+    out = reconstruct(model, clips, hidden, cfg.procedure, cfg.samples, cfg.combine, cfg.seed, start, map_cfg,
+                      precision)
     extra: dict = {}
     if cfg.foot_lock:
         from .footlock import foot_lock
@@ -441,6 +450,9 @@ def add_reconstruct_arguments(p: argparse.ArgumentParser) -> None:
                         "as a frame (the conditioning held fixed per iterate)")
     for name, what in (("anchor", "|X - start|^2"), ("bone", "squared bone-length deviations")):
         p.add_argument(f"--map-{name}", type=float, default=getattr(d, f"map_{name}"), help=f"map: weight of {what} (nats/cm^2)")
+    p.add_argument("--map-anchor-metric", choices=ANCHOR_METRICS, default=d.map_anchor_metric,
+                   help="map: euclidean = |X - start|^2; gaussian = the st_gaussian start's own negative "
+                        "log-density, tight where it is sure of a frame, loose where it is not")
     p.add_argument("--map-bf16", action="store_true", default=d.map_bf16,
                    help="map: bfloat16 autocast (faster on CPUs with AMX/AVX-512 BF16)")
     p.add_argument("--map-min-gap", type=int, default=d.map_min_gap,
