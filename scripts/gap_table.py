@@ -215,7 +215,7 @@ def main() -> int:
                     t0 = time.perf_counter()
                     filled = reconstruct(model, truth, hidden, "fill", samples=a.samples, seed=a.seed)
                     add(kind, joints, "fill", name, score(filled, truth, hidden, skel, fps), time.perf_counter() - t0)
-                cfg = default_config(model.config.model, bf16=a.bf16 or None)
+                cfg = default_config(model, bf16=a.bf16 or None)
                 if "map" in methods and cfg.steps > 0:
                     t0 = time.perf_counter()  # map's time includes its start's precision, not the start
                     precision = None

@@ -4,7 +4,9 @@ A checkpoint is one ``torch.save`` dict that describes itself (nanoGPT's habit):
 marker and version, the model and training configs, the skeleton, the standardisation
 (mean, std), the step, the weights, and, for a run that can be resumed, the optimiser,
 the schedule and the torch / numpy / python RNG states; plus the best validation NLL, a
-summary of the data it was trained on and the training wall time.  Writes are atomic
+summary of the data it was trained on and the training wall time.  A shipped copy
+(`export_weights`) may also carry ``map_settings``: the `impute.MapConfig` fields chosen on
+validation for that model, which `impute.default_config` then prefers to its kind's.  Writes are atomic
 (temporary file, then rename).  `load_checkpoint` is how generate, reconstruct, evaluate,
 reproduce and the demo get a trained model back.
 """
@@ -132,19 +134,20 @@ def load_checkpoint(path: str | Path, map_location: Any = "cpu") -> tuple[Motion
     """(model in eval mode, info) from a checkpoint written by `graphmoglow train`.
 
     `info`: model_config, train_config, skeleton (dict), mean, std, step, best_val_nll,
-    data (meta summary), wall_s, path."""
+    data (meta summary), wall_s, map_settings (None unless shipped with them), path."""
     path = resolve_checkpoint(path)
     ckpt = read_checkpoint(path, map_location)
     model = model_from(ckpt, path).to(map_location if isinstance(map_location, (str, torch.device)) else "cpu")
     model.eval()
+    model.map_settings = ckpt.get("map_settings")  # read by impute.default_config
     info = {k: ckpt.get(k) for k in ("model_config", "train_config", "skeleton", "mean", "std", "step",
-                                     "best_val_nll", "data", "wall_s")}
+                                     "best_val_nll", "data", "wall_s", "map_settings")}
     info["path"] = str(path)
     return model, info
 
 
 def export_weights(src: str | Path, dst: str | Path, dtype: torch.dtype = torch.bfloat16,
-                   inference: Optional[dict] = None) -> dict:
+                   inference: Optional[dict] = None, map_settings: Optional[dict] = None) -> dict:
     """A shippable copy of a checkpoint: configs, skeleton, standardisation, step, best
     validation NLL, data summary, wall time and the weights -- no optimiser, schedule or RNG
     state.  The coupling networks' weights (LSTMs, S-GCNs, output layers: ~97 % of the
@@ -153,17 +156,28 @@ def export_weights(src: str | Path, dst: str | Path, dtype: torch.dtype = torch.
     moved the validation NLL from -0.64 to +2.6 nats/dim), ActNorm, the LU 1x1 convolutions and
     the history encoder.  With that split, bf16 changed STMG's / MG's validation NLL by < 1e-3.
     The loader casts everything back to float32.  `inference`: model-config fields that only
-    act at inference (``{"mask_fill": "mean"}``) to set in the shipped config.  Returns the
-    written file's step, size in bytes and weights dtype."""
+    act at inference (``{"mask_fill": "mean"}``) to set in the shipped config.  `map_settings`:
+    `impute.MapConfig` fields chosen on validation for this model (kept as ``map_settings``).
+    Returns the written file's step, size in bytes and weights dtype."""
+    from .impute import MapConfig
+
     ckpt = read_checkpoint(src)
     allowed = {"mask_fill"}
     if inference and set(inference) - allowed:
         raise GraphMoGlowError(f"only {', '.join(sorted(allowed))} may change on a trained model")
+    if map_settings is not None:
+        try:
+            MapConfig(**map_settings).validate()
+        except TypeError as e:
+            raise GraphMoGlowError(f"map_settings: {e}") from None
+        if {"bf16", "progress", "batch_size"} & set(map_settings):
+            raise GraphMoGlowError("map_settings hold what was chosen on validation, not bf16 / progress / batch_size")
     weights = {k: (v.to(dtype) if v.is_floating_point() and SHIPPED_LOW_PRECISION in k else v)
                for k, v in ckpt["model"].items()}
     out = {k: ckpt.get(k) for k in ("format", "format_version", "model_config", "train_config", "skeleton",
                                      "mean", "std", "step", "best_val_nll", "data", "wall_s")}
     out["model_config"] = {**ckpt["model_config"], **(inference or {})}
+    out["map_settings"] = dict(map_settings) if map_settings is not None else ckpt.get("map_settings")
     out.update(model=weights, optimizer=None, scheduler=None, rng=None,
                weights_dtype=f"{str(dtype).replace('torch.', '')} (coupling networks), float32 (the rest)")
     save_with(Path(dst), lambda tmp: torch.save(out, tmp))

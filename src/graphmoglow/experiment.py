@@ -397,7 +397,7 @@ def reproduce(data_dir: str | Path, preset: str, out: str | Path, steps: int | N
     # `map` (`impute`): the model kind's settings chosen on validation, started from the
     # spatio-temporal Gaussian above; kinds whose setting is 0 steps (the start itself) are left out.
     for model_name, (model, _) in loaded.items():
-        map_cfg = default_config(model.config.model, bf16=bf16)
+        map_cfg = default_config(model, bf16=bf16)
         if not map_procedure or map_cfg.steps == 0:
             continue
         for spec, full_mask in masks.items():

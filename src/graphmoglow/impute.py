@@ -30,8 +30,9 @@ ascent on it through the flow, every observed entry and every control fixed:
 * ``min_gap``: interior gaps shorter than this keep their start (the likelihood only refines
   edges and longer gaps).
 
-`MODEL_DEFAULTS` / `default_config` hold the settings chosen on validation per model kind; the
-CLI and `reconstruct.reconstruct` use them for every ``--map-*`` value not given.
+`MODEL_DEFAULTS` / `default_config` hold the settings chosen on validation per model kind (a
+shipped checkpoint may carry its own, ``map_settings``); the CLI and `reconstruct.reconstruct`
+use them for every ``--map-*`` value not given.
 
 Cost: only frames whose likelihood depends on a hidden entry are scored.  Each take is cropped
 to the span of its hidden frames plus H frames on both sides (the training windows start from
@@ -75,9 +76,13 @@ MODEL_DEFAULTS: dict[str, dict] = {
 DEFAULT_START = "st_gaussian:half_width=8,ridge_cm2=1e-4"
 
 
-def default_config(model_kind: str, **overrides) -> "MapConfig":
-    """The `MapConfig` chosen for a model kind ("mg", "smg", "stmg"), `overrides` (not None) on top."""
-    settings = {**MODEL_DEFAULTS.get(model_kind, {"steps": 0}),
+def default_config(model: Any, **overrides) -> "MapConfig":
+    """The `MapConfig` chosen on validation for `model` -- a loaded model whose checkpoint
+    carries its own ``map_settings`` (shipped models, `checkpoint.export_weights`), else its
+    kind's `MODEL_DEFAULTS` -- or for a kind ("mg", "smg", "stmg"); `overrides` (not None) on top."""
+    kind = model if isinstance(model, str) else model.config.model
+    own = None if isinstance(model, str) else getattr(model, "map_settings", None)
+    settings = {**(own if own is not None else MODEL_DEFAULTS.get(kind, {"steps": 0})),
                 **{k: v for k, v in overrides.items() if v is not None}}
     return MapConfig(**settings)
 

@@ -220,7 +220,7 @@ def reconstruct(
         observed = clips.copy()
         _poses(observed)[hidden] = 0.0  # never read: the hidden entries come from `start`
         filled, _ = map_impute(model, observed, hidden, np.asarray(start, dtype=np_dtype),
-                               map_config or default_config(model.config.model), start_precision=start_precision)
+                               map_config or default_config(model), start_precision=start_precision)
         out = clips.copy()
         _poses(out)[hidden] = _poses(filled)[hidden]
         return out
@@ -373,7 +373,7 @@ def reconstruct_file(cfg: ReconstructConfig) -> Path:
     if not hidden.any():
         raise GraphMoGlowError(f"{cfg.input}: nothing is missing; give --mask or --missing-from-input")
     t0 = time.perf_counter()
-    map_cfg = default_config(model.config.model, steps=cfg.map_steps, lr=cfg.map_lr, directions=cfg.map_directions,
+    map_cfg = default_config(model, steps=cfg.map_steps, lr=cfg.map_lr, directions=cfg.map_directions,
                              objective=cfg.map_objective, anchor=cfg.map_anchor, anchor_metric=cfg.map_anchor_metric,
                              bone=cfg.map_bone, min_gap=cfg.map_min_gap, bf16=cfg.map_bf16, progress=True)
     start = precision = None
@@ -386,6 +386,8 @@ def reconstruct_file(cfg: ReconstructConfig) -> Path:
     out = reconstruct(model, clips, hidden, cfg.procedure, cfg.samples, cfg.combine, cfg.seed, start, map_cfg,
                       precision)
     extra: dict = {}
+    if cfg.procedure == "map":  # what ran: the given --map-* values over the checkpoint's / kind's chosen ones
+        extra["map"] = {k: v for k, v in asdict(map_cfg).items() if k != "progress"}
     if cfg.foot_lock:
         from .footlock import foot_lock
 
@@ -457,7 +459,8 @@ def add_reconstruct_arguments(p: argparse.ArgumentParser) -> None:
                    help="map: bfloat16 autocast (faster on CPUs with AMX/AVX-512 BF16)")
     p.add_argument("--map-min-gap", type=int, default=d.map_min_gap,
                    help="map: hidden runs shorter than this many frames keep their start")
-    p.epilog = ("map settings left out take the model kind's values chosen on validation: "
+    p.epilog = ("map settings left out take the values chosen on validation for the checkpoint (shipped models "
+                "carry theirs, models/README.md), else for its model kind: "
                 + "; ".join(f"{k}: " + ", ".join(f"{a}={b}" for a, b in v.items()) for k, v in MODEL_DEFAULTS.items()))
     p.add_argument("--foot-lock", action="store_true", default=d.foot_lock,
                    help="pin the feet during detected contacts afterwards (two-bone IK; graphmoglow.footlock)")
