@@ -59,9 +59,10 @@ def test_reproduce_tiny_grid_resumes_and_is_deterministic(prepared, tmp_path, mo
     first = json.loads((out / "cache" / "stmg_right_arm_rec_paper.json").read_text())
     assert np.isfinite(first["hidden_marker_error_cm"]) and first["hidden_marker_error_cm"] > 0
     # map: a column for MG (3 steps here); none for STMG, whose setting is 0 steps (its start)
-    mapped = json.loads((out / "cache" / "mg_right_arm_rec_map.json").read_text())
+    (cached,) = (out / "cache").glob("mg_right_arm_rec_map_*.json")  # keyed by the map settings
+    mapped = json.loads(cached.read_text())
     assert mapped["changed_outside_mask"] == 0 and np.isfinite(mapped["hidden_marker_error_cm"])
-    assert not (out / "cache" / "stmg_right_arm_rec_map.json").exists()
+    assert not list((out / "cache").glob("stmg_right_arm_rec_map*.json"))
     assert "hidden err (map)" in text
     # A second run reuses the runs and the cache (nothing retrained), with the same tables.
     mtime = (out / "runs" / "mg" / "best.pt").stat().st_mtime

@@ -24,9 +24,10 @@ resumes where it stopped; everything is seeded, so a rerun gives the same number
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Mapping, Any, Callable, NamedTuple, Sequence, TypeVar
 
@@ -411,7 +412,10 @@ def reproduce(data_dir: str | Path, preset: str, out: str | Path, steps: int | N
                 return recon_summary(rec, truth, full_mask, h, skel, fps) | {
                     "seconds": time.perf_counter() - t_start, "changed_outside_mask": changed_outside_mask(rec, truth, full_mask)}
 
-            rows[model_name, spec].reconstructions["map"] = _cached(cache / f"{model_name}_{spec}_rec_map.json", run_map)
+            # keyed by the settings: a cache from other map settings is not reused
+            tag = hashlib.sha1(json.dumps(asdict(map_cfg), sort_keys=True).encode()).hexdigest()[:8]
+            rows[model_name, spec].reconstructions["map"] = _cached(
+                cache / f"{model_name}_{spec}_rec_map_{tag}.json", run_map)
 
     grid = GridResults(SETTINGS, list(loaded), gt, contents, by_content, rows, baselines)
     figures = report_figures(out, grid, cache, skel, h)
