@@ -80,6 +80,8 @@ def main() -> int:
     ap.add_argument("--anchor", default="0", help="weights of |X - start|^2 (nats/cm^2), comma-separated")
     ap.add_argument("--anchor-metric", default="euclidean",
                     help="euclidean and/or gaussian (the st_gaussian start's precision), comma-separated")
+    ap.add_argument("--interior-anchor", default="same",
+                    help="anchor weights of interior gaps, comma-separated; same = --anchor's")
     ap.add_argument("--bone", default="0", help="weights of the bone-length prior (nats/cm^2), comma-separated")
     ap.add_argument("--min-gap", type=int, default=0, help="interior runs shorter than this keep their start")
     ap.add_argument("--budgets", default="10,20,40,60")
@@ -114,13 +116,15 @@ def main() -> int:
             else:
                 start, precision = start_filler.fill(clips, hidden), None
             base = hidden_marker_error(start, clips, hidden)["mean_cm"]
-            grid = [(float(lr), dirs, ob, float(an), metric, float(bo)) for lr in args.lr.split(",")
-                    for dirs in args.directions.split(",") for ob in args.objective.split(",")
-                    for an in args.anchor.split(",") for metric in args.anchor_metric.split(",")
+            grid = [(float(lr), dirs, ob, float(an), None if ia == "same" else float(ia), metric, float(bo))
+                    for lr in args.lr.split(",") for dirs in args.directions.split(",")
+                    for ob in args.objective.split(",") for an in args.anchor.split(",")
+                    for ia in args.interior_anchor.split(",") for metric in args.anchor_metric.split(",")
                     for bo in args.bone.split(",")]
-            for lr, directions, objective, anchor, metric, bone in grid:
+            for lr, directions, objective, anchor, inner, metric, bone in grid:
                 cfg = MapConfig(steps=max(budgets), lr=lr, directions=directions, objective=objective, anchor=anchor,
-                                anchor_metric=metric, bone=bone, min_gap=args.min_gap, tol=-1.0, bf16=args.bf16)
+                                anchor_metric=metric, interior_anchor=inner, bone=bone, min_gap=args.min_gap,
+                                tol=-1.0, bf16=args.bf16)
                 t0 = time.perf_counter()
                 out, rep = map_impute(model, clips, hidden, start, cfg, record=tuple(b - 1 for b in budgets),
                                       start_precision=precision)
@@ -128,12 +132,12 @@ def main() -> int:
                 errs = {b: hidden_marker_error(rep.snapshots[b - 1], clips, hidden)["mean_cm"] for b in budgets}
                 row = {"kind": kind, "setting": spec, "start": args.start, "start_cm": base, "lr": lr,
                        "directions": directions, "objective": objective, "anchor": anchor,
-                       "anchor_metric": metric, "bone": bone, "min_gap": args.min_gap,
+                       "anchor_metric": metric, "interior_anchor": inner, "bone": bone, "min_gap": args.min_gap,
                        "error_cm_by_steps": errs, "wall_s": wall, "n_windows": n,
                        "objective_gain_nats": float(np.mean(rep.final_objective - rep.start_objective))}
                 rows.append(row)
                 save(rows)  # after every row: a stopped run keeps what it measured
-                print(f"{kind:7s} {spec:20s} start {base:.3f} | lr {lr:<4} {directions:7s} {objective:5s} a {anchor:<5g}{metric[0]} b {bone:<5g} | "
+                print(f"{kind:7s} {spec:20s} start {base:.3f} | lr {lr:<4} {directions:7s} {objective:5s} a {anchor:<5g}{metric[0]}{'' if inner is None else f' i {inner:g}'} b {bone:<5g} | "
                       + " ".join(f"{b}:{e:.3f}" for b, e in errs.items()) + f" | {wall:.0f} s", flush=True)
     save(rows)
     return 0

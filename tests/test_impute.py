@@ -189,3 +189,19 @@ def test_gaussian_anchor_needs_a_fitting_precision():
         map_impute(model, clips, hidden, start, cfg, start_precision=FramePrecision(np.zeros((1, 2), int), np.eye(3)[None]))
     with pytest.raises(GraphMoGlowError, match="anchor metric"):
         MapConfig(anchor_metric="mahalanobis").validate()
+
+
+def test_interior_anchor_weighs_interior_gaps_apart_from_edge_gaps():
+    model, data = tiny_model("mg")
+    clips, hidden, start = _take(model, data)  # frames 0-3 hidden: an edge gap
+    hidden[:, 9:12, 5] = True  # and an interior one
+    pose = split(start)[0]
+    pose[:, 9:12, 5] = split(clips)[0][:, 9:12, 5] + 3.0
+    start[..., : model.pose_dim] = pose.reshape(*pose.shape[:2], -1)
+    moved = lambda out, sl: np.abs(split(out)[0][sl] - split(start)[0][sl]).max()  # noqa: E731
+    edge, inner = (slice(None), slice(0, 4), [18, 19, 20]), (slice(None), slice(9, 12), 5)
+    same, _ = map_impute(model, clips, hidden, start, MapConfig(steps=8, lr=0.3, anchor=0.5, interior_anchor=0.5))
+    plain, _ = map_impute(model, clips, hidden, start, MapConfig(steps=8, lr=0.3, anchor=0.5))
+    assert np.array_equal(same, plain)  # None = the anchor
+    held, _ = map_impute(model, clips, hidden, start, MapConfig(steps=8, lr=0.3, anchor=0.5, interior_anchor=1e6))
+    assert moved(held, inner) < 0.05 * moved(plain, inner) and moved(held, edge) > 0.3

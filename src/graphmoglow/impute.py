@@ -19,6 +19,8 @@ ascent on it through the flow, every observed entry and every control fixed:
   (X - start)^T Lambda (X - start) with Lambda that Gaussian's precision of each frame's hidden
   coordinates given its window (`baselines.FramePrecision`): the start's own log-density,
   tight where the interpolation is sure (short gaps) and loose where it is not;
+  ``interior_anchor`` weighs the entries of interior gaps (observed on both sides) apart from
+  those of gaps at a take's edge;
   ``bone`` * sum of squared bone-length deviations (cm^2) from each take's observed bone
   lengths keeps the skeleton rigid;
 * ``objective="local"``: the history each frame is conditioned on is held fixed at the current
@@ -102,6 +104,10 @@ class MapConfig:
         anchor: weight (nats per cm^2) of |X - start|^2 ("euclidean"), or of the start's own
             negative log-density 1/2 (X - start)^T Lambda (X - start) ("gaussian").
         anchor_metric: "euclidean" or "gaussian" (needs `map_impute`'s ``start_precision``).
+        interior_anchor: the anchor's weight for entries of interior gaps (hidden runs of a
+            marker with observed frames on both sides); None = `anchor`.  The per-frame gaussian
+            anchor ignores how strongly neighbouring hidden frames are correlated, which matters
+            most where a gap is pinned on both sides (docs/RESULTS.md, round 5).
         bone: weight (nats per cm^2) of the squared bone-length deviations.
         min_gap: interior hidden runs of a marker (observed on both sides) shorter than this
             many frames keep their start: on short gaps an interpolation from both sides beats
@@ -120,6 +126,7 @@ class MapConfig:
     objective: str = "joint"
     anchor: float = 0.0
     anchor_metric: str = "euclidean"
+    interior_anchor: float | None = None
     bone: float = 0.0
     min_gap: int = 0
     tol: float = 1e-4
@@ -138,7 +145,7 @@ class MapConfig:
                                    f"got {self.anchor_metric!r}")
         if self.steps < 0 or self.lr <= 0 or self.batch_size < 1 or self.patience < 1:
             raise GraphMoGlowError("map needs steps >= 0, lr > 0, batch_size >= 1, patience >= 1")
-        if self.anchor < 0 or self.bone < 0:
+        if self.anchor < 0 or self.bone < 0 or (self.interior_anchor or 0) < 0:
             raise GraphMoGlowError("map prior weights must be >= 0")
         if self.min_gap < 0:
             raise GraphMoGlowError("map min_gap must be >= 0 frames")
@@ -219,7 +226,9 @@ def map_impute(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndar
         raise GraphMoGlowError(f"map needs takes longer than the history ({h} frames), got {t_len}")
     if not np.isfinite(split(start)[0][hidden]).all():
         raise GraphMoGlowError("map: the start holds NaN/inf at hidden markers")
-    if cfg.anchor_metric == "gaussian" and cfg.anchor > 0:
+    interior = short_runs(hidden, t_len + 1)  # every interior run
+    weight = np.where(interior, cfg.anchor if cfg.interior_anchor is None else cfg.interior_anchor, cfg.anchor)
+    if cfg.anchor_metric == "gaussian" and weight.any():
         if start_precision is None:
             raise GraphMoGlowError("map: the gaussian anchor needs the start's precision (a st_gaussian start)")
         if start_precision.group.shape != (n, t_len) or start_precision.blocks.shape[1:] != (3 * m, 3 * m):
@@ -254,7 +263,7 @@ def map_impute(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndar
             sl = slice(b0, min(n, b0 + cfg.batch_size))
             prec = None if start_precision is None else (start_precision.group[sl], start_precision.blocks)
             filled, obj0, obj1, iters, snaps = _optimise(model, clips[sl], hidden[sl], start[sl], starts[sl],
-                                                         length, (child, parent), cfg, record, prec)
+                                                         length, (child, parent), cfg, record, prec, weight[sl])
             _merge(out, sl, hidden, filled, m)
             for k, poses in snaps.items():
                 if k not in report.snapshots:
@@ -279,7 +288,7 @@ def _merge(out: np.ndarray, sl: slice, hidden: np.ndarray, poses: np.ndarray, m:
 
 def _optimise(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndarray, starts: np.ndarray,
               length: int, bones: tuple[np.ndarray, np.ndarray], cfg: MapConfig, record: tuple[int, ...] = (),
-              precision: tuple[np.ndarray, np.ndarray] | None = None):
+              precision: tuple[np.ndarray, np.ndarray] | None = None, weight: np.ndarray | None = None):
     """One batch: returns the (B, T, M, 3) poses (filled where hidden), the start and final
     objectives per take, the iterations run and the recorded snapshots."""
     b, _, d = clips.shape
@@ -312,6 +321,9 @@ def _optimise(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndarr
     ref_len = torch.as_tensor(np.nan_to_num(ref_len, nan=0.0), device=dev, dtype=dt)
     bone_known = torch.as_tensor(seen.any(axis=1), device=dev)
     n_hidden = max(1, int(crop_hidden.sum()) * 3)
+    w = np.full(crop_hidden.shape, cfg.anchor) if weight is None else weight[rows, frames]
+    anchored = bool((w * crop_hidden).any())
+    root_w = torch.as_tensor(np.sqrt(w), device=dev, dtype=dt)[..., None]  # (B, L, M, 1)
     lam = None
     if precision is not None:  # (B, L, 3M, 3M): each crop frame's block, zero where nothing is hidden
         group, blocks = precision
@@ -328,11 +340,11 @@ def _optimise(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndarr
         if rev_control is not None:
             rev = torch.cat([flat.flip(1), rev_control], dim=-1)
             total = total + model.log_prob(rev, history_from=None if past is None else rev.detach()).sum(dim=1)
-        if cfg.anchor > 0 and lam is not None:
-            step = ((p - x0) * mask).reshape(b, length, 3 * m)
-            total = total - cfg.anchor * 0.5 * torch.einsum("bli,blij,blj->b", step, lam, step)
-        elif cfg.anchor > 0:
-            total = total - cfg.anchor * ((p - x0) ** 2 * mask).sum(dim=(1, 2, 3))
+        if anchored and lam is not None:  # 1/2 (W^1/2 d)^T Lambda (W^1/2 d), W the per-entry weights
+            step = ((p - x0) * mask * root_w).reshape(b, length, 3 * m)
+            total = total - 0.5 * torch.einsum("bli,blij,blj->b", step, lam, step)
+        elif anchored:
+            total = total - ((p - x0) ** 2 * mask * root_w**2).sum(dim=(1, 2, 3))
         if cfg.bone > 0:
             dev_len = (pose[:, :, child] - pose[:, :, parent]).norm(dim=-1) - ref_len[:, None]
             total = total - cfg.bone * (dev_len**2 * bone_known[:, None]).sum(dim=(1, 2))

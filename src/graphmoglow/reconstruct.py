@@ -306,7 +306,8 @@ class ReconstructConfig:
             the per-model settings were chosen from.
         data: prepared folder whose training split fits a baseline start.
         map_bf16: ``map`` in bfloat16 autocast (1.27x faster on an AMX CPU, the same errors on validation).
-        map_steps, map_lr, map_directions, map_objective, map_anchor, map_anchor_metric, map_bone, map_min_gap: `impute.MapConfig`
+        map_steps, map_lr, map_directions, map_objective, map_anchor, map_anchor_metric, map_interior_anchor, map_bone,
+            map_min_gap: `impute.MapConfig`
             fields; None = the model kind's setting chosen on validation (`impute.MODEL_DEFAULTS`).
         foot_lock: pin the feet in detected contacts afterwards (`footlock`; leg markers may move: the header says how far).
         bvh: also write the filled take (its first sequence) as BVH here.
@@ -331,6 +332,7 @@ class ReconstructConfig:
     map_objective: str | None = None
     map_anchor: float | None = None
     map_anchor_metric: str | None = None
+    map_interior_anchor: float | None = None
     map_bone: float | None = None
     map_min_gap: int | None = None
     map_bf16: bool = False
@@ -375,14 +377,16 @@ def reconstruct_file(cfg: ReconstructConfig) -> Path:
     t0 = time.perf_counter()
     map_cfg = default_config(model, steps=cfg.map_steps, lr=cfg.map_lr, directions=cfg.map_directions,
                              objective=cfg.map_objective, anchor=cfg.map_anchor, anchor_metric=cfg.map_anchor_metric,
+                             interior_anchor=cfg.map_interior_anchor,
                              bone=cfg.map_bone, min_gap=cfg.map_min_gap, bf16=cfg.map_bf16, progress=True)
     start = precision = None
     if cfg.procedure == "map":
-        gaussian = map_cfg.anchor_metric == "gaussian" and map_cfg.anchor > 0
+        gaussian = map_cfg.anchor_metric == "gaussian" and (map_cfg.anchor > 0 or (map_cfg.interior_anchor or 0) > 0)
         if cfg.map_start != "fill":
             start, precision = baseline_start(cfg.map_start, cfg.data, clips, hidden, precision=gaussian)
         elif gaussian:
-            raise GraphMoGlowError("--map-anchor-metric gaussian needs a st_gaussian --map-start (and --data)")
+            raise GraphMoGlowError("map's gaussian anchor (--map-anchor-metric gaussian) needs a st_gaussian "
+                                   "--map-start and --data; with --map-start fill use --map-anchor-metric euclidean")
     out = reconstruct(model, clips, hidden, cfg.procedure, cfg.samples, cfg.combine, cfg.seed, start, map_cfg,
                       precision)
     extra: dict = {}
@@ -455,6 +459,8 @@ def add_reconstruct_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--map-anchor-metric", choices=ANCHOR_METRICS, default=d.map_anchor_metric,
                    help="map: euclidean = |X - start|^2; gaussian = the st_gaussian start's own negative "
                         "log-density, tight where it is sure of a frame, loose where it is not")
+    p.add_argument("--map-interior-anchor", type=float, default=d.map_interior_anchor,
+                   help="map: the anchor's weight in gaps observed on both sides (default: the chosen setting)")
     p.add_argument("--map-bf16", action="store_true", default=d.map_bf16,
                    help="map: bfloat16 autocast (faster on CPUs with AMX/AVX-512 BF16)")
     p.add_argument("--map-min-gap", type=int, default=d.map_min_gap,
