@@ -27,12 +27,22 @@ def test_only_missing_values_change(procedure, kind):
     clips = data[:3]
     mask = _masked(clips, "right_arm+left_leg", h)
     holey = apply_mask(clips, mask)  # NaN where missing
-    out = reconstruct(model, holey, mask, procedure=procedure, seed=1)
+    kw = {}
+    if procedure == "map":  # MG's chosen setting anchors to a st_gaussian start's own density
+        from graphmoglow.baselines import make_filler
+
+        if kind == "mg":
+            with pytest.raises(GraphMoGlowError, match="needs a st_gaussian start"):
+                reconstruct(model, holey, mask, procedure="map")
+        filler = make_filler("st_gaussian", half_width=1, ridge_cm2=1e-3).fit(data)
+        start, precision = filler.fill_with_precision(np.nan_to_num(holey), mask)
+        kw = {"start": start, "start_precision": precision}
+    out = reconstruct(model, holey, mask, procedure=procedure, seed=1, **kw)
     assert out.shape == clips.shape and np.isfinite(out).all()
     keep = ~np.isnan(holey)
     assert np.array_equal(out[keep], holey[keep])  # observed values and controls bit-identical
     assert np.array_equal(out[..., 63:], clips[..., 63:])
-    again = reconstruct(model, holey, mask, procedure=procedure, seed=1)
+    again = reconstruct(model, holey, mask, procedure=procedure, seed=1, **kw)
     assert np.array_equal(out, again)
 
 

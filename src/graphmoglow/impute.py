@@ -60,14 +60,15 @@ OBJECTIVES = ("joint", "local")
 ANCHOR_METRICS = ("euclidean", "gaussian")
 
 #: Per-model settings, chosen on the Bandai validation split for the 30-minute ``cpu``-preset
-#: checkpoints from a spatio-temporal Gaussian start (docs/RESULTS.md, "Round 4";
-#: scripts/choose_map.py).  MG: 150 Adam steps of 0.1 cm on the local objective with a bone
-#: prior and an anchor to the start; interior gaps of <= 10 frames keep their start (there
-#: the likelihood moved the right arm away from the Gaussian's interpolation at every step
-#: count).  SMG / STMG were not re-chosen in round 4: 0 steps, i.e. `map` returns its start.
-#: Fields not named take `MapConfig`'s defaults.
+#: checkpoints from a spatio-temporal Gaussian start (docs/RESULTS.md, "Round 5";
+#: scripts/choose_map.py).  MG: 250 Adam steps of 0.1 cm on the local objective, a bone prior,
+#: and the gaussian anchor (the start's own per-frame density) at weight 1 for gaps at a take's
+#: edge and 3 for gaps observed on both sides (weights from {0.1, 0.3, 1, 3, 10}; on
+#: validation never worse than the start in any setting checked).  SMG / STMG were not chosen:
+#: 0 steps, i.e. `map` returns its start.  Fields not named take `MapConfig`'s defaults.
 MODEL_DEFAULTS: dict[str, dict] = {
-    "mg": {"steps": 150, "objective": "local", "anchor": 0.3, "bone": 10.0, "min_gap": 11},
+    "mg": {"steps": 250, "objective": "local", "anchor": 1.0, "anchor_metric": "gaussian", "interior_anchor": 3.0,
+           "bone": 10.0, "min_gap": 0},
     "smg": {"steps": 0},
     "stmg": {"steps": 0},
 }

@@ -215,12 +215,18 @@ def reconstruct(
     if procedure == "map":
         from .impute import map_impute
 
+        map_config = map_config or default_config(model)
+        if start_precision is None and map_config.anchor_metric == "gaussian":
+            raise GraphMoGlowError(
+                "map's gaussian anchor (the chosen setting) needs a st_gaussian start and its precision: "
+                "start, start_precision = make_filler('st_gaussian').fit(train).fill_with_precision(clips, hidden); "
+                "or map_config=default_config(model, anchor_metric='euclidean')")
         if start is None:
             start = reconstruct(model, clips, hidden, "fill", samples, combine, seed)
         observed = clips.copy()
         _poses(observed)[hidden] = 0.0  # never read: the hidden entries come from `start`
         filled, _ = map_impute(model, observed, hidden, np.asarray(start, dtype=np_dtype),
-                               map_config or default_config(model), start_precision=start_precision)
+                               map_config, start_precision=start_precision)
         out = clips.copy()
         _poses(out)[hidden] = _poses(filled)[hidden]
         return out
