@@ -44,6 +44,13 @@ def masks_for(kind: str, spec: str, n: int, t_len: int, m: int, h: int, skel, fp
     return setting.build(n, t_len, m, seed=seed, default_span=(a, a + length))
 
 
+def anchor_text(r: dict) -> str:
+    """'1.0', '1.0, 3.0 inside (gaussian)', ...: a row's anchor weight(s) and metric."""
+    inner = r.get("interior_anchor")
+    text = str(r["anchor"]) + ("" if inner is None else f", {inner} inside")
+    return text + (" (gaussian)" if r.get("anchor_metric") == "gaussian" else "")
+
+
 def render(metas: list[dict]) -> str:
     """Markdown: per setting, the start's error and each configuration's error after each budget,
     with the ratio to the start at the row's largest budget (< 1: map helped)."""
@@ -55,7 +62,7 @@ def render(metas: list[dict]) -> str:
         errs = {int(b): e for b, e in r["error_cm_by_steps"].items()}
         last = errs[max(errs)] if errs else None
         out.append(f"| {r['setting']}, {r['kind']} | {r['start_cm']:.3f} | {r['lr']} | {r.get('objective', 'joint')} | "
-                   f"{r['anchor']}{' (gaussian)' if r.get('anchor_metric') == 'gaussian' else ''} | {r['bone']} | " + " | ".join(f"{errs[b]:.3f}" if b in errs else "" for b in budgets)
+                   f"{anchor_text(r)} | {r['bone']} | " + " | ".join(f"{errs[b]:.3f}" if b in errs else "" for b in budgets)
                    + " | " + ("" if last is None else f"{last / r['start_cm']:.2f}") + " |")
     return "\n".join(out)
 
