@@ -219,7 +219,7 @@ def main() -> int:
                 if "map" in methods and cfg.steps > 0:
                     t0 = time.perf_counter()  # map's time includes its start's precision, not the start
                     precision = None
-                    if cfg.anchor_metric == "gaussian":
+                    if cfg.uses_precision:
                         precision = fitted["st_gaussian"].fill_with_precision(truth, hidden)[1]
                     filled, _ = map_impute(model, truth, hidden, start, cfg, start_precision=precision)
                     add(kind, joints, "map", name, score(filled, truth, hidden, skel, fps), time.perf_counter() - t0)

@@ -136,6 +136,11 @@ class MapConfig:
     bf16: bool = False
     progress: bool = False
 
+    @property
+    def uses_precision(self) -> bool:
+        """Whether the anchor reads the start's `baselines.FramePrecision` (the gaussian metric, weighted)."""
+        return self.anchor_metric == "gaussian" and (self.anchor > 0 or (self.interior_anchor or 0) > 0)
+
     def validate(self) -> None:
         if self.directions not in DIRECTIONS:
             raise GraphMoGlowError(f"map directions must be one of {', '.join(DIRECTIONS)}, got {self.directions!r}")
@@ -288,8 +293,8 @@ def _merge(out: np.ndarray, sl: slice, hidden: np.ndarray, poses: np.ndarray, m:
 
 
 def _optimise(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndarray, starts: np.ndarray,
-              length: int, bones: tuple[np.ndarray, np.ndarray], cfg: MapConfig, record: tuple[int, ...] = (),
-              precision: tuple[np.ndarray, np.ndarray] | None = None, weight: np.ndarray | None = None):
+              length: int, bones: tuple[np.ndarray, np.ndarray], cfg: MapConfig, record: tuple[int, ...],
+              precision: tuple[np.ndarray, np.ndarray] | None, weight: np.ndarray):
     """One batch: returns the (B, T, M, 3) poses (filled where hidden), the start and final
     objectives per take, the iterations run and the recorded snapshots."""
     b, _, d = clips.shape
@@ -322,7 +327,7 @@ def _optimise(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndarr
     ref_len = torch.as_tensor(np.nan_to_num(ref_len, nan=0.0), device=dev, dtype=dt)
     bone_known = torch.as_tensor(seen.any(axis=1), device=dev)
     n_hidden = max(1, int(crop_hidden.sum()) * 3)
-    w = np.full(crop_hidden.shape, cfg.anchor) if weight is None else weight[rows, frames]
+    w = weight[rows, frames]  # (B, L, M) the anchor's weight per entry
     anchored = bool((w * crop_hidden).any())
     root_w = torch.as_tensor(np.sqrt(w), device=dev, dtype=dt)[..., None]  # (B, L, M, 1)
     lam = None

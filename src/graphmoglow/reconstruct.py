@@ -216,7 +216,7 @@ def reconstruct(
         from .impute import map_impute
 
         map_config = map_config or default_config(model)
-        if start_precision is None and map_config.anchor_metric == "gaussian":
+        if start_precision is None and map_config.uses_precision:
             raise GraphMoGlowError(
                 "map's gaussian anchor (the chosen setting) needs a st_gaussian start and its precision: "
                 "start, start_precision = make_filler('st_gaussian').fit(train).fill_with_precision(clips, hidden); "
@@ -387,10 +387,9 @@ def reconstruct_file(cfg: ReconstructConfig) -> Path:
                              bone=cfg.map_bone, min_gap=cfg.map_min_gap, bf16=cfg.map_bf16, progress=True)
     start = precision = None
     if cfg.procedure == "map":
-        gaussian = map_cfg.anchor_metric == "gaussian" and (map_cfg.anchor > 0 or (map_cfg.interior_anchor or 0) > 0)
         if cfg.map_start != "fill":
-            start, precision = baseline_start(cfg.map_start, cfg.data, clips, hidden, precision=gaussian)
-        elif gaussian:
+            start, precision = baseline_start(cfg.map_start, cfg.data, clips, hidden, precision=map_cfg.uses_precision)
+        elif map_cfg.uses_precision:
             raise GraphMoGlowError("map's gaussian anchor (--map-anchor-metric gaussian) needs a st_gaussian "
                                    "--map-start and --data; with --map-start fill use --map-anchor-metric euclidean")
     out = reconstruct(model, clips, hidden, cfg.procedure, cfg.samples, cfg.combine, cfg.seed, start, map_cfg,
