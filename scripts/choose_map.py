@@ -48,7 +48,8 @@ def anchor_text(r: dict) -> str:
     """'1.0', '1.0, 3.0 inside (gaussian)', ...: a row's anchor weight(s) and metric."""
     inner = r.get("interior_anchor")
     text = str(r["anchor"]) + ("" if inner is None else f", {inner} inside")
-    return text + (" (gaussian)" if r.get("anchor_metric") == "gaussian" else "")
+    metric = r.get("anchor_metric", "euclidean")
+    return text + ("" if metric == "euclidean" else f" ({metric})")
 
 
 def render(metas: list[dict]) -> str:
@@ -86,7 +87,8 @@ def main() -> int:
     ap.add_argument("--objective", default="joint", help="joint and/or local, comma-separated")
     ap.add_argument("--anchor", default="0", help="weights of |X - start|^2 (nats/cm^2), comma-separated")
     ap.add_argument("--anchor-metric", default="euclidean",
-                    help="euclidean and/or gaussian (the st_gaussian start's precision), comma-separated")
+                    help="euclidean, gaussian (the start's per-frame precision) and/or joint (a joint_gaussian "
+                         "start's joint precision), comma-separated")
     ap.add_argument("--interior-anchor", default="same",
                     help="anchor weights of interior gaps, comma-separated; same = --anchor's")
     ap.add_argument("--bone", default="0", help="weights of the bone-length prior (nats/cm^2), comma-separated")
@@ -118,10 +120,12 @@ def main() -> int:
     for kind in args.kinds.split(","):
         for spec in args.settings.split(","):
             hidden = masks_for(kind, spec, n, t_len, m, h, skel, fps, args.seed)
-            if "gaussian" in args.anchor_metric.split(","):
-                start, precision = start_filler.fill_with_precision(clips, hidden)
-            else:
-                start, precision = start_filler.fill(clips, hidden), None
+            metrics = args.anchor_metric.split(",")
+            start, precision = start_filler.fill(clips, hidden), {"euclidean": None}
+            if "gaussian" in metrics:
+                start, precision["gaussian"] = start_filler.fill_with_precision(clips, hidden)
+            if "joint" in metrics:
+                start, precision["joint"] = start_filler.fill_with_joint_precision(clips, hidden)
             base = hidden_marker_error(start, clips, hidden)["mean_cm"]
             grid = [(float(lr), dirs, ob, float(an), None if ia == "same" else float(ia), metric, float(bo))
                     for lr in args.lr.split(",") for dirs in args.directions.split(",")
@@ -130,11 +134,11 @@ def main() -> int:
                     for bo in args.bone.split(",")]
             for lr, directions, objective, anchor, inner, metric, bone in grid:
                 cfg = MapConfig(steps=max(budgets), lr=lr, directions=directions, objective=objective, anchor=anchor,
-                                anchor_metric=metric, interior_anchor=inner, bone=bone, min_gap=args.min_gap,
-                                tol=-1.0, bf16=args.bf16)
+                                anchor_metric=metric, interior_anchor=inner, bone=bone,
+                                min_gap=args.min_gap, tol=-1.0, bf16=args.bf16)
                 t0 = time.perf_counter()
                 out, rep = map_impute(model, clips, hidden, start, cfg, record=tuple(b - 1 for b in budgets),
-                                      start_precision=precision)
+                                      start_precision=precision[metric])
                 wall = time.perf_counter() - t0
                 errs = {b: hidden_marker_error(rep.snapshots[b - 1], clips, hidden)["mean_cm"] for b in budgets}
                 row = {"kind": kind, "setting": spec, "start": args.start, "start_cm": base, "lr": lr,

@@ -1,16 +1,19 @@
 """Issue 10's one table: every gap-filling method x model x setting, on one split.
 
 Methods: linear / cubic interpolation, PCA, the per-frame and the spatio-temporal conditional
-Gaussian, time-delay PCA (all fitted on train), and per model `fill` (8 candidates, mean) and
-`map` (`impute.default_config` per model kind, from the spatio-temporal Gaussian; where a
+Gaussian, its joint (whole-take) form, time-delay PCA (all fitted on train), and per model `fill`
+(8 candidates, mean) and `map` (`impute.default_config` per model kind, from
+`impute.DEFAULT_START`, the joint Gaussian; where a
 model's default is 0 steps, `map` returns its start and is not rerun).  Settings: the paper's protocol
 (hidden in the first H frames), gaps of 0.25 / 0.5 / 1 / 2 s centred in the window, and random
 dropouts (``random:RATE:MEANLEN``), each for the right arm, the left leg, both and 4 random
 markers.  Per cell: the hidden-marker error (cm), and over the reconstructed frames (each
 window cropped to its first..last hidden frame) the bone-length RMSE (cm, against the true
 windows' mean bone lengths) and the foot skate (cm/s); the ground truth's on the same crops is
-printed once per setting.  The spatio-temporal Gaussian uses the parameters chosen on
-validation by scripts/choose_baselines.py (frames t-8..t+8, ridge 1e-4 cm^2); time-delay PCA
+printed once per setting.  The spatio-temporal Gaussians use the parameters chosen on
+validation (`baselines.VALIDATED`: frames t-8..t+8, ridge 1e-4 cm^2, by
+scripts/choose_baselines.py; the joint one t-12..t+12, 1e-4, by
+scripts/choose_joint_gaussian.py); time-delay PCA
 chooses its own on the validation split per joint setting (1 s gaps).  Writes JSON, prints
 markdown (`--show JSON` prints an earlier run's).
 
@@ -30,7 +33,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from graphmoglow.baselines import make_filler
+from graphmoglow.baselines import VALIDATED, make_filler
 from graphmoglow.checkpoint import load_checkpoint, resolve_checkpoint
 from graphmoglow.data import load_prepared
 from graphmoglow.impute import DEFAULT_START, default_config, map_impute, parse_start
@@ -43,7 +46,7 @@ from choose_map import masks_for  # scripts/ is on sys.path when this runs as a 
 
 JOINTS = ("right_arm", "left_leg", "right_arm+left_leg", "random4")
 KINDS = ("paper", "gap0.25", "gap0.5", "gap1", "gap2", "random:0.02:10")
-BASELINE_METHODS = ("linear", "cubic", "pca", "gaussian", "st_gaussian", "td_pca")
+BASELINE_METHODS = ("linear", "cubic", "pca", "gaussian", "st_gaussian", "joint_gaussian", "td_pca")
 
 
 def crops(clips: np.ndarray, hidden: np.ndarray) -> list[np.ndarray]:
@@ -169,9 +172,10 @@ def main() -> int:
         models[name] = (model, info["step"])
     methods = a.methods.split(",")
     train = data.clips("train")
-    fixed = dict([parse_start(DEFAULT_START)])  # the start map's settings were chosen from
-    fitted = {b: make_filler(b, **fixed.get(b, {})).fit(train) for b in BASELINE_METHODS
-              if (b in methods or b == "st_gaussian") and b != "td_pca"}
+    start_name, start_kwargs = parse_start(DEFAULT_START)  # the start map's settings were chosen from
+    fitted = {b: make_filler(b, **VALIDATED.get(b, {})).fit(train) for b in BASELINE_METHODS
+              if b in methods and b != "td_pca"}
+    start_filler = make_filler(start_name, **start_kwargs).fit(train)
     rows: list[dict] = []
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -199,17 +203,14 @@ def main() -> int:
             hidden = masks_for(kind, joints, n, t_len, m, 10, skel, fps, a.seed)
             rows.append({"kind": kind, "joints": joints, "method": "ground truth", "model": None,
                          **score(truth, truth, hidden, skel, fps), "wall_s": 0.0})
-            start = None
             for method in BASELINE_METHODS:
-                if method not in methods and not (method == "st_gaussian" and "map" in methods):
+                if method not in methods:
                     continue
                 filler = td[joints] if method == "td_pca" else fitted[method]
                 t0 = time.perf_counter()
                 filled = filler.fill(truth, hidden)
-                if method == "st_gaussian":
-                    start = filled
-                if method in methods:
-                    add(kind, joints, method, None, score(filled, truth, hidden, skel, fps), time.perf_counter() - t0)
+                add(kind, joints, method, None, score(filled, truth, hidden, skel, fps), time.perf_counter() - t0)
+            starts = {}  # map's start and the precision its anchor metric reads, per metric
             for name, (model, _) in models.items():
                 if "fill" in methods:
                     t0 = time.perf_counter()
@@ -217,10 +218,13 @@ def main() -> int:
                     add(kind, joints, "fill", name, score(filled, truth, hidden, skel, fps), time.perf_counter() - t0)
                 cfg = default_config(model, bf16=a.bf16 or None)
                 if "map" in methods and cfg.steps > 0:
-                    t0 = time.perf_counter()  # map's time includes its start's precision, not the start
-                    precision = None
-                    if cfg.uses_precision:
-                        precision = fitted["st_gaussian"].fill_with_precision(truth, hidden)[1]
+                    t0 = time.perf_counter()  # map's time includes its start and the start's precision
+                    metric = cfg.anchor_metric if cfg.uses_precision else None
+                    if metric not in starts:
+                        starts[metric] = (start_filler.fill_with_joint_precision(truth, hidden) if metric == "joint" else
+                                          start_filler.fill_with_precision(truth, hidden) if metric == "gaussian" else
+                                          (start_filler.fill(truth, hidden), None))
+                    start, precision = starts[metric]
                     filled, _ = map_impute(model, truth, hidden, start, cfg, start_precision=precision)
                     add(kind, joints, "map", name, score(filled, truth, hidden, skel, fps), time.perf_counter() - t0)
             save()

@@ -204,6 +204,76 @@ def test_st_gaussian_matches_the_ar1_conditional_mean(rng):
     assert hidden_error(per_frame, test, mask) > 1.8 * hidden_error(out, test, mask)
 
 
+def test_gaussian_field_energy_is_the_product_of_the_window_densities(rng):
+    torch = pytest.importorskip("torch")
+    train, test = ar1_clips(rng, 20, 200, 0.6), ar1_clips(rng, 2, 11, 0.6)
+    mask = np.zeros((2, 11, M), bool)
+    mask[0, 0:2, 1] = mask[0, 6, 0] = mask[1, 9:, 2] = True  # a take's edge, inside, the other edge
+    filler = make_filler("st_gaussian", half_width=2, ridge_cm2=0.5).fit(train)
+    field = filler.gaussian_field(mask)
+    assert sorted(map(tuple, field.frames)) == [(0, t) for t in range(9)] + [(1, t) for t in range(7, 11)]
+    mean, cov = filler.window_stats(2)
+    p3, t_len = 3 * M, 11
+
+    def dense(pose):  # 1/5 sum_t 1/2 (w_t - mu)^T P_t (w_t - mu) over every window, P_t its (cut) window's
+        total = 0.0
+        for t in range(t_len):
+            lo, hi = max(t - 2, 0), min(t + 2, t_len - 1)
+            e = np.zeros(5 * p3, bool)
+            e[(lo - t + 2) * p3 : (hi - t + 3) * p3] = True
+            prec = np.linalg.inv(cov[np.ix_(e, e)] + 0.5 * np.eye(e.sum()))
+            d = pose[lo : hi + 1].ravel() - mean[e]
+            total += 0.5 * d @ prec @ d / 5
+        return total
+
+    pose = test[..., :p3].copy()
+    moved = pose + rng.normal(0, 2.0, pose.shape) * np.repeat(mask, 3, axis=-1)
+    got = field.energy(torch.as_tensor(moved)).numpy() - field.energy(torch.as_tensor(pose)).numpy()
+    want = [dense(moved[i]) - dense(pose[i]) for i in range(2)]  # frames far from a hidden one cancel
+    np.testing.assert_allclose(got, want, rtol=1e-7, atol=1e-9)
+    one = field.select(np.array([1]))
+    np.testing.assert_allclose(one.energy(torch.as_tensor(moved[1:])).numpy() - one.energy(torch.as_tensor(pose[1:])).numpy(),
+                               want[1:], rtol=1e-7, atol=1e-9)
+    with pytest.raises(GraphMoGlowError, match="joints"):
+        filler.gaussian_field(mask[..., :-1])
+
+
+def test_joint_gaussian_fill_is_the_mode_of_the_field_and_its_precision_the_fields(rng):
+    torch = pytest.importorskip("torch")
+    train, test = ar1_clips(rng, 20, 200, 0.6), ar1_clips(rng, 2, 12, 0.6)
+    mask = np.zeros((2, 12, M), bool)
+    mask[0, 0:3, 1] = mask[0, 5:8, 0] = mask[1, 4:9, :2] = True
+    filler = make_filler("joint_gaussian", half_width=2, ridge_cm2=0.5).fit(train)
+    out, prec = filler.fill_with_precision(test, mask)
+    assert np.array_equal(out, filler.fill(test, mask))
+    field = filler.gaussian_field(mask)
+    p3 = 3 * M
+    hid = np.repeat(mask, 3, axis=-1)
+    x = torch.as_tensor(out[..., :p3])
+    free = torch.tensor(out[..., :p3][hid], requires_grad=True)
+
+    def energy(v):
+        return field.energy(x.masked_scatter(torch.as_tensor(hid), v)).sum()
+
+    grad = torch.autograd.grad(energy(free), free)[0]
+    assert grad.abs().max() < 1e-8 * np.abs(out).max()  # the mode: no gradient
+    hess = torch.autograd.functional.hessian(energy, free.detach()).numpy()
+    cov = np.linalg.inv(hess)
+    index = np.full(hid.shape, -1)
+    index[hid] = np.arange(hid.sum())
+    for i, t in zip(*np.nonzero(mask.any(axis=-1))):
+        cols = np.flatnonzero(hid[i, t])
+        block = prec.blocks[prec.group[i, t]]
+        np.testing.assert_allclose(block[np.ix_(cols, cols)], np.linalg.inv(cov[np.ix_(index[i, t, cols], index[i, t, cols])]),
+                                   rtol=1e-6, atol=1e-9)
+    assert (prec.group[~mask.any(axis=-1)] == -1).all()
+    st = make_filler("st_gaussian", half_width=2, ridge_cm2=0.5).fit(train)
+    one = mask.copy()
+    one[:] = False
+    one[0, 6, 0] = True  # a lone hidden marker: its window is everything the field knows of it
+    assert np.abs(filler.fill(test, one) - st.fill(test, one)).max() < 0.2 * np.abs(st.fill(test, one) - test).max() + 1e-9
+
+
 @pytest.mark.parametrize("name", TEMPORAL)
 def test_temporal_fillers_exact_where_the_window_determines_the_pose(rng, name):
     clips = moving_average_clips(rng, 34, 60)

@@ -177,6 +177,39 @@ def test_gaussian_anchor_with_precision_2i_is_the_euclidean_anchor():
     assert moved(sharp) < 0.5 * moved(euclid)
 
 
+def test_joint_anchor_with_a_block_diagonal_precision_is_the_gaussian_anchor():
+    import scipy.sparse
+
+    from graphmoglow.baselines import FramePrecision, TakePrecision
+
+    model, data = tiny_model("mg")
+    clips, hidden, start = _take(model, data)
+    hidden[:, 10:12, 5] = True  # an interior gap shorter than min_gap 3 below
+    n, t_len, m = hidden.shape
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(3 * m, 3 * m))
+    block = a @ a.T / (3 * m) + np.eye(3 * m)  # a dense per-frame precision
+    group = np.where(hidden.any(axis=2), 0, -1)
+    frame = FramePrecision(group, block[None])
+    mats = []  # the same numbers as one matrix over each take's hidden entries (frame, coordinate)
+    for hid in np.repeat(hidden, 3, axis=-1):
+        mats.append(scipy.sparse.block_diag([block[np.ix_(r, r)] for r in hid if r.any()], format="csr"))
+    for min_gap in (0, 3):  # with min_gap, the kept entries leave the joint precision
+        cfg = dict(steps=8, lr=0.3, anchor=0.5, interior_anchor=2.0, min_gap=min_gap)
+        gauss, rep_g = map_impute(model, clips, hidden, start, MapConfig(**cfg, anchor_metric="gaussian"),
+                                  start_precision=frame)
+        joint, rep_j = map_impute(model, clips, hidden, start, MapConfig(**cfg, anchor_metric="joint"),
+                                  start_precision=TakePrecision(mats))
+        assert np.allclose(joint, gauss, atol=1e-4)
+        assert np.allclose(rep_j.final_objective, rep_g.final_objective, rtol=1e-5, atol=1e-3)
+    with pytest.raises(GraphMoGlowError, match="joint precision"):
+        map_impute(model, clips, hidden, start, MapConfig(steps=2, anchor=0.5, anchor_metric="joint"),
+                   start_precision=frame)
+    with pytest.raises(GraphMoGlowError, match="does not fit"):
+        map_impute(model, clips, hidden, start, MapConfig(steps=2, anchor=0.5, anchor_metric="joint"),
+                   start_precision=TakePrecision(mats[:-1] + [mats[-1][:3, :3]]))
+
+
 def test_gaussian_anchor_needs_a_fitting_precision():
     from graphmoglow.baselines import FramePrecision
 

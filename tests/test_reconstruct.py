@@ -28,14 +28,14 @@ def test_only_missing_values_change(procedure, kind):
     mask = _masked(clips, "right_arm+left_leg", h)
     holey = apply_mask(clips, mask)  # NaN where missing
     kw = {}
-    if procedure == "map":  # MG's chosen setting anchors to a st_gaussian start's own density
+    if procedure == "map":  # MG's chosen setting anchors to a joint_gaussian start's own density
         from graphmoglow.baselines import make_filler
 
         if kind == "mg":
-            with pytest.raises(GraphMoGlowError, match="needs a st_gaussian start"):
+            with pytest.raises(GraphMoGlowError, match="needs a Gaussian start.*fill_with_joint_precision"):
                 reconstruct(model, holey, mask, procedure="map")
-        filler = make_filler("st_gaussian", half_width=1, ridge_cm2=1e-3).fit(data)
-        start, precision = filler.fill_with_precision(np.nan_to_num(holey), mask)
+        filler = make_filler("joint_gaussian", half_width=1, ridge_cm2=1e-3).fit(data)
+        start, precision = filler.fill_with_joint_precision(np.nan_to_num(holey), mask)
         kw = {"start": start, "start_precision": precision}
     out = reconstruct(model, holey, mask, procedure=procedure, seed=1, **kw)
     assert out.shape == clips.shape and np.isfinite(out).all()
@@ -240,18 +240,22 @@ def test_reconstruct_command_map_from_a_baseline_with_foot_lock_and_bvh(tmp_path
     assert main(args + ["--out", str(out)]) == 2  # a baseline start needs --data
     assert "--data" in capsys.readouterr().err
     assert main(args[:-4] + args[-2:] + ["--out", str(out)]) == 2  # so does the default start
-    assert "st_gaussian is fitted on training data" in capsys.readouterr().err
+    assert "joint_gaussian is fitted on training data" in capsys.readouterr().err
     assert not out.exists()
     gauss = ["--map-anchor", "1", "--map-anchor-metric", "gaussian"]
     assert main(args[:-4] + ["--map-start", "fill"] + args[-2:] + gauss + ["--out", str(out)]) == 2
-    assert "needs a st_gaussian --map-start" in capsys.readouterr().err  # the gaussian anchor's precision
+    assert "needs a Gaussian --map-start" in capsys.readouterr().err  # the gaussian anchor's precision
     assert main(args[:-4] + ["--map-start", "linear"] + args[-2:] + gauss + ["--data", str(tmp_path / "prep"),
                                                                               "--out", str(out)]) == 2
     assert "no precision" in capsys.readouterr().err and not out.exists()
     assert main(args + gauss + ["--data", str(tmp_path / "prep"), "--out", str(out)]) == 0
     assert load_sequence(out).header["settings"]["map_anchor_metric"] == "gaussian"
-    assert main(args + ["--data", str(tmp_path / "prep"), "--foot-lock", "--bvh", str(bvh), "--map-bf16",
-                        "--out", str(out)]) == 0
+    assert main(args + ["--data", str(tmp_path / "prep"), "--out", str(out)]) == 2  # MG's chosen metric: joint
+    assert "no joint precision" in capsys.readouterr().err
+    joint = [a.replace("st_gaussian", "joint_gaussian") for a in args]
+    assert main(joint + ["--data", str(tmp_path / "prep"), "--foot-lock", "--bvh", str(bvh), "--map-bf16",
+                         "--out", str(out)]) == 0
+    assert load_sequence(out).header["map"]["anchor_metric"] == "joint"
     seq = load_sequence(out)
     assert seq.header["settings"]["procedure"] == "map" and "foot_lock" in seq.header
     assert np.isfinite(seq.clips).all() and np.array_equal(seq.clips[..., 63:], data[:2, :, 63:])

@@ -31,6 +31,10 @@ to the frames that exist (the marginal).  ``pca`` and ``gaussian`` are their h =
   ``ridge_cm2`` (cm^2), computed from the precision ``P = (S + r I)^-1`` as ``x_u = mu_u -
   P_uu^-1 P_uo (x_o - mu_o)`` over the unobserved set u (the same numbers; the solve has the
   size of the hidden entries; below r ~ 1e-6 cm^2 it loses digits).
+* ``joint_gaussian``: every hidden coordinate of a take at once: the mode of the product of the
+  ``st_gaussian`` window densities over the take (`GaussianField`), one sparse solve per take;
+  neighbouring hidden frames inform each other, so observed frames beyond a window reach into
+  a gap.  Defaults: `VALIDATED`.
 * ``td_pca``: ``pca`` on time-delay embedded frames (the stacked vectors): k components fitted
   to the window's observed coordinates, frame t's hidden ones read off.  This closed form is
   the fixed point of Gloersen & Federolf's iteration (fill, project, refill) for one window.
@@ -54,7 +58,7 @@ from scipy.interpolate import CubicSpline
 from .errors import GraphMoGlowError
 from .metrics.errors import hidden_marker_error
 
-BASELINES = ("mean", "linear", "cubic", "pca", "gaussian", "st_gaussian", "td_pca")
+BASELINES = ("mean", "linear", "cubic", "pca", "gaussian", "st_gaussian", "joint_gaussian", "td_pca")
 
 #: Grids searched on validation data when a parameter is left as None.
 HALF_WIDTHS = (0, 1, 2, 4, 8)
@@ -62,6 +66,11 @@ RIDGES_CM2 = (1e-4, 1e-3, 1e-2, 1e-1, 1.0, 10.0)
 TD_PCA_KS = (5, 10, 20, 40, 80, 120)
 PCA_KS = (1, 2, 3, 4, 5, 6, 8, 10, 12, 15, 20, 25, 30, 40, 50, 60, 80)
 Training = np.ndarray | Sequence[np.ndarray]
+
+#: Parameters chosen on the Bandai validation split (one setting for every gap:
+#: scripts/choose_baselines.py, scripts/choose_joint_gaussian.py; docs/RESULTS.md).
+VALIDATED = {"st_gaussian": {"half_width": 8, "ridge_cm2": 1e-4},
+             "joint_gaussian": {"half_width": 12, "ridge_cm2": 1e-4}}
 
 
 @dataclass
@@ -77,6 +86,83 @@ class FramePrecision:
 
     group: np.ndarray
     blocks: np.ndarray
+
+
+@dataclass
+class GaussianField:
+    """``st_gaussian``'s joint density of a whole take, as a product of its windows' densities:
+    ``energy = (1/L) sum_t 1/2 (w_t - mu)^T P (w_t - mu)`` over the windows w_t of frames
+    t-h..t+h (L = 2h+1 frames, P the window's precision; a window cut by a take's end has its own
+    marginal), the negative log-density up to a constant (the "expected patch log-likelihood" of
+    image restoration).  Every coordinate lies in up to L windows, hence 1/L.  Unlike a per-frame
+    `FramePrecision` it couples neighbouring hidden frames: tight on fast wiggles along a gap,
+    loose on slow drifts.  Only windows that hold a hidden marker are kept.
+
+    Attributes:
+        half_width: h.
+        frames: (F, 2) int64, (take, centre frame) of the windows kept.
+        pattern: (F,) int64, index into `mean` / `precision` (which of the window's frames exist).
+        mean: (E, L·3M) float64, window means, zero for frames beyond the take.
+        precision: (E, L·3M, L·3M) float64, window precisions, zero for frames beyond the take.
+    """
+
+    half_width: int
+    frames: np.ndarray
+    pattern: np.ndarray
+    mean: np.ndarray
+    precision: np.ndarray
+
+    def select(self, takes: np.ndarray) -> "GaussianField":
+        """The frames of `takes` (indices into the first axis), renumbered 0..len(takes)-1."""
+        where = np.full(int(max(self.frames[:, 0].max(initial=-1), takes.max(initial=-1))) + 1, -1)
+        where[takes] = np.arange(len(takes))
+        keep = where[self.frames[:, 0]] >= 0
+        frames = np.stack([where[self.frames[keep, 0]], self.frames[keep, 1]], axis=1)
+        return GaussianField(self.half_width, frames, self.pattern[keep], self.mean, self.precision)
+
+    def energy(self, pose: "torch.Tensor") -> "torch.Tensor":
+        """Negative log-density (nats, up to a constant) of `pose` (B, T, 3M), cm, per take (B,);
+        differentiable, computed in float64."""
+        import torch
+
+        b, t_len, p3 = pose.shape
+        h, dev = self.half_width, pose.device
+        total = torch.zeros(b, dtype=torch.float64, device=dev)
+        if not len(self.frames):
+            return total.to(pose.dtype)
+        padded = torch.nn.functional.pad(pose.to(torch.float64), (0, 0, h, h))
+        take = torch.as_tensor(self.frames[:, 0], device=dev)
+        at = torch.as_tensor(self.frames[:, 1], device=dev)[:, None] + torch.arange(2 * h + 1, device=dev)
+        windows = padded[take[:, None], at].reshape(len(take), -1)  # (F, L·3M)
+        per_frame = torch.zeros(len(take), dtype=torch.float64, device=dev)
+        for e in np.unique(self.pattern):
+            rows = torch.as_tensor(np.flatnonzero(self.pattern == e), device=dev)
+            d = windows[rows] - torch.as_tensor(self.mean[e], device=dev)
+            quad = ((d @ torch.as_tensor(self.precision[e], device=dev)) * d).sum(dim=1)
+            per_frame = per_frame.index_copy(0, rows, quad / (2 * (2 * h + 1)))
+        return total.index_add(0, take, per_frame).to(pose.dtype)
+
+
+@dataclass
+class TakePrecision:
+    """How sure ``joint_gaussian`` is of its fill, jointly: per take, the precision (cm^-2) of
+    all its hidden coordinates under `GaussianField`, a sparse (n_i, n_i) matrix over them in
+    the order of ``np.repeat(mask[i], 3, axis=-1)``'s True entries (frame, then coordinate).
+
+    Attributes:
+        matrices: one ``scipy.sparse.csr_matrix`` per take ((0, 0) where nothing is hidden).
+    """
+
+    matrices: list
+
+    def restrict(self, mask: np.ndarray, keep: np.ndarray) -> "TakePrecision":
+        """The precision of the entries of `keep` given the others of `mask` (both (N, T, M)),
+        i.e. the sub-matrices on `keep`."""
+        out = []
+        for q, hid, k in zip(self.matrices, mask, keep):
+            pick = np.flatnonzero(np.repeat(k, 3, axis=-1)[np.repeat(hid, 3, axis=-1)])
+            out.append(q[pick][:, pick].tocsr())
+        return TakePrecision(out)
 
 
 def _check(clips: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
@@ -152,6 +238,8 @@ class Filler:
     (one of `BASELINES`) and implement `_fill_pose`."""
 
     name = "base"
+    #: whether `fill_with_precision` gives how sure each frame's fill is (fillers with a density)
+    has_precision = False
 
     def __init__(self) -> None:
         self.mean_pose: np.ndarray | None = None
@@ -294,7 +382,7 @@ class _WindowFiller(Filler):
     def _window_precision(self, obs: np.ndarray, target: np.ndarray, exists: np.ndarray) -> np.ndarray:
         """Precision (n_target, n_target) of frame t's hidden coordinates given the window's
         observed ones (arguments as `_window_predict`); only fillers with a density have one."""
-        raise GraphMoGlowError(f"the {self.name} baseline has no precision; use st_gaussian")
+        raise GraphMoGlowError(f"the {self.name} baseline has no precision; use st_gaussian or joint_gaussian")
 
     def fill_with_precision(self, clips: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, FramePrecision]:
         """`fill`, and the precision of each frame's fill (`FramePrecision`)."""
@@ -349,6 +437,7 @@ class SpatioTemporalGaussianFiller(_WindowFiller):
     """
 
     name = "st_gaussian"
+    has_precision = True
 
     def __init__(self, half_width: int | None = None, ridge_cm2: float | None = None,
                  half_widths: Iterable[int] | None = None, ridges_cm2: Iterable[float] | None = None) -> None:
@@ -393,6 +482,121 @@ class SpatioTemporalGaussianFiller(_WindowFiller):
         cov = np.linalg.inv(prec[np.ix_(u, u)])[np.ix_(pick, pick)]  # conditional covariance of the target
         out = np.linalg.inv((cov + cov.T) / 2)
         return (out + out.T) / 2
+
+
+    def gaussian_field(self, mask: np.ndarray) -> GaussianField:
+        """The `GaussianField` of takes (N, T, M) under `mask`: the windows holding a hidden marker."""
+        mask = np.asarray(mask, dtype=bool)
+        if mask.ndim != 3:
+            raise GraphMoGlowError(f"mask must be (N, T, M), got shape {mask.shape}")
+        p3 = self._require_fit().shape[0]
+        if p3 != 3 * mask.shape[-1]:
+            raise GraphMoGlowError(f"fitted on {p3 // 3} joints, the mask has {mask.shape[-1]}")
+        h, t_len, n_win = self.half_width, mask.shape[1], 2 * self.half_width + 1
+        near = mask.any(axis=-1)
+        if h:
+            padded = np.pad(near, ((0, 0), (h, h)))
+            near = sliding_window_view(padded, n_win, axis=1).any(axis=-1)
+        seq, frame = np.nonzero(near)
+        # which window frames exist: (frames cut on the left, on the right)
+        cut = np.stack([np.maximum(0, h - frame), np.maximum(0, frame + h - t_len + 1)], axis=1)
+        cuts, pattern = np.unique(cut, axis=0, return_inverse=True)
+        means = np.zeros((len(cuts), n_win * p3))
+        precision = np.zeros((len(cuts), n_win * p3, n_win * p3))
+        for e, (left, right) in enumerate(cuts):
+            exists = np.zeros(n_win, dtype=bool)
+            exists[left : n_win - right] = True
+            mean, prec = self._window_model(exists)
+            rows = np.flatnonzero(np.repeat(exists, p3))
+            means[e, rows] = mean
+            precision[e][np.ix_(rows, rows)] = prec
+        return GaussianField(h, np.stack([seq, frame], axis=1).astype(np.int64), pattern.reshape(-1).astype(np.int64),
+                             means, precision)
+
+
+class JointGaussianFiller(SpatioTemporalGaussianFiller):
+    """All of a take's hidden coordinates at once: the mode of `GaussianField`, the product of
+    the spatio-temporal Gaussian's window densities over the take (one sparse linear solve per
+    take).  Where ``st_gaussian`` predicts each frame from the *observed* coordinates of its
+    window only, this lets neighbouring hidden frames inform each other, so the observed
+    frames beyond a window still reach into a gap.  `fill_with_joint_precision` gives the field's
+    precision of each take's hidden coordinates (`TakePrecision`); `fill_with_precision` each
+    frame's marginal of it (from its dense inverse: takes of up to a few thousand hidden
+    coordinates).  Arguments as
+    `SpatioTemporalGaussianFiller`."""
+
+    name = "joint_gaussian"
+    _joint: list | None = None  # set by fill_with_joint_precision
+
+    def __init__(self, half_width: int | None = None, ridge_cm2: float | None = None,
+                 half_widths: Iterable[int] | None = None, ridges_cm2: Iterable[float] | None = None) -> None:
+        super().__init__(half_width, ridge_cm2, half_widths, ridges_cm2)
+        chosen = VALIDATED["joint_gaussian"]  # defaults: the validated ones (a fill costs seconds, not ms)
+        self.half_width = chosen["half_width"] if half_width is None else int(half_width)
+        self.ridge_cm2 = chosen["ridge_cm2"] if ridge_cm2 is None else float(ridge_cm2)
+
+    def fill_with_joint_precision(self, clips: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, TakePrecision]:
+        """`fill`, and the joint precision of each take's fill (`TakePrecision`)."""
+        import scipy.sparse
+
+        _, mask_checked, _ = _check(clips, mask)
+        self._joint = [scipy.sparse.csr_matrix((0, 0)) for _ in range(len(mask_checked))]
+        try:
+            out = self.fill(clips, mask)
+            joint = TakePrecision(self._joint)
+        finally:
+            self._joint = None
+        return out, joint
+
+    def _fill_pose(self, out: np.ndarray, mask: np.ndarray, m: int) -> None:
+        import scipy.sparse
+        import scipy.sparse.linalg
+
+        if self._require_fit().shape[0] != 3 * m:
+            raise GraphMoGlowError(f"fitted on {self.mean_pose.shape[0] // 3} joints, clips have {m}")
+        field = self.gaussian_field(mask)
+        h, p3, t_len = self.half_width, 3 * m, out.shape[1]
+        n_win = 2 * h + 1
+        offsets = np.arange(-h, h + 1)
+        for i in np.unique(field.frames[:, 0]):
+            hid = np.repeat(mask[i], 3, axis=-1)  # (T, 3M)
+            index = np.full((t_len, p3), -1)
+            index[hid] = np.arange(int(hid.sum()))
+            pose = out[i, :, :p3]
+            rows, cols, vals = [], [], []
+            rhs = np.zeros(int(hid.sum()))
+            for (_, t), e in zip(field.frames[field.frames[:, 0] == i], field.pattern[field.frames[:, 0] == i]):
+                at = t + offsets
+                inside = (at >= 0) & (at < t_len)
+                x = np.zeros((n_win, p3))
+                x[inside] = pose[at[inside]]
+                gi = np.full((n_win, p3), -1)
+                gi[inside] = index[at[inside]]
+                gi, x = gi.ravel(), x.ravel()
+                u = np.flatnonzero(gi >= 0)
+                o = np.flatnonzero((gi < 0) & np.repeat(inside, p3))
+                prec, mean = field.precision[e], field.mean[e]
+                p_uu = prec[np.ix_(u, u)]
+                rhs[gi[u]] += p_uu @ mean[u] - prec[np.ix_(u, o)] @ (x[o] - mean[o])
+                rows.append(np.repeat(gi[u], len(u)))
+                cols.append(np.tile(gi[u], len(u)))
+                vals.append(p_uu.ravel())
+            q = scipy.sparse.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                                        shape=(len(rhs), len(rhs))).tocsc()
+            pose[hid] = scipy.sparse.linalg.spsolve(q, rhs) if len(rhs) > 1 else rhs / q.toarray().ravel()
+            if self._joint is not None:  # the field's precision is q / L
+                self._joint[i] = (q / n_win).tocsr()
+            if self._precision is not None:  # per frame, the field's marginal
+                cov = np.linalg.inv(q.toarray()) * n_win
+                blocks, group = self._precision
+                for t in np.flatnonzero(hid.any(axis=1)):
+                    cols_t = np.flatnonzero(hid[t])
+                    at_t = index[t, cols_t]
+                    block = np.zeros((p3, p3))
+                    inv = np.linalg.inv(cov[np.ix_(at_t, at_t)])
+                    block[np.ix_(cols_t, cols_t)] = (inv + inv.T) / 2
+                    group[i, t] = len(blocks)
+                    blocks.append(block)
 
 
 class TimeDelayPCAFiller(_WindowFiller):
@@ -492,7 +696,8 @@ def make_filler(name: str, **kwargs) -> Filler:
     if name in ("linear", "cubic"):
         return InterpolationFiller(name)
     classes = {"mean": MeanPoseFiller, "pca": PCAFiller, "gaussian": ConditionalGaussianFiller,
-               "st_gaussian": SpatioTemporalGaussianFiller, "td_pca": TimeDelayPCAFiller}
+               "st_gaussian": SpatioTemporalGaussianFiller, "joint_gaussian": JointGaussianFiller,
+               "td_pca": TimeDelayPCAFiller}
     if name not in classes:
         raise GraphMoGlowError(f"unknown baseline {name!r}; choose from {', '.join(BASELINES)}")
     return classes[name](**kwargs)

@@ -283,7 +283,7 @@ def reproduce(data_dir: str | Path, preset: str, out: str | Path, steps: int | N
 
     from .baselines import make_filler
     from .checkpoint import load_checkpoint
-    from .impute import default_config
+    from .impute import DEFAULT_START, default_config, parse_start
     from .reconstruct import reconstruct
     from .evaluate import evaluate_sequences
     from .figures import report_figures
@@ -357,7 +357,13 @@ def reproduce(data_dir: str | Path, preset: str, out: str | Path, steps: int | N
     baselines: dict[str, dict[str, ReconstructionSummary]] = {}
     masks: dict[str, np.ndarray] = {}
     fills: dict[tuple[str, str], np.ndarray] = {}
-    precisions: dict[str, Any] = {}  # the st_gaussian fill's `FramePrecision` per setting (map's gaussian anchor)
+    precisions: dict[str, Any] = {}  # the map start's precision per setting (what its anchor metric reads)
+    start_name = parse_start(DEFAULT_START)[0]  # map's start: the baseline its settings were chosen from
+    metrics = {default_config(model).anchor_metric for model, _ in loaded.values()
+               if default_config(model).uses_precision}
+    if len(metrics) > 1:
+        raise GraphMoGlowError(f"reproduce: the models' map settings read different precisions ({sorted(metrics)})")
+    start_metric = metrics.pop() if metrics else None
 
     def baseline_fill(b: str, spec: str) -> np.ndarray:
         """Baseline `b`'s fill of the test sequences under `spec`; the spatio-temporal Gaussian's
@@ -365,7 +371,11 @@ def reproduce(data_dir: str | Path, preset: str, out: str | Path, steps: int | N
         if (b, spec) in fills:
             return fills[b, spec]
         filler = make_filler(b)
-        if b in ("pca", "gaussian", "st_gaussian", "td_pca"):
+        if b == "joint_gaussian":  # its validated parameters (choosing per setting costs minutes),
+            # the window capped to what the training windows hold (short ones in small runs)
+            filler.half_width = min(filler.half_width, (train_windows.shape[1] - 1) // 2)
+            filler.fit(train_windows)
+        elif b in ("pca", "gaussian", "st_gaussian", "td_pca"):
             # Parameters chosen on validation windows masked as the test ones are: the
             # markers hidden in the first H frames (the time-aware fillers choose their
             # window on this problem, not on markers hidden throughout).
@@ -374,11 +384,14 @@ def reproduce(data_dir: str | Path, preset: str, out: str | Path, steps: int | N
             filler.fit(train_windows, val_windows, vmask)
         else:
             filler.fit(train_windows)
-        if b == "st_gaussian":
+        if b == start_name and start_metric == "joint":
+            rec, precisions[spec] = filler.fill_with_joint_precision(truth.copy(), masks[spec])
+        elif b == start_name and start_metric == "gaussian":
             rec, precisions[spec] = filler.fill_with_precision(truth.copy(), masks[spec])
-            fills[b, spec] = rec
         else:
             rec = filler.fill(truth.copy(), masks[spec])
+        if b == start_name:
+            fills[b, spec] = rec
         return rec
 
     for spec in SETTINGS.values():
@@ -396,7 +409,7 @@ def reproduce(data_dir: str | Path, preset: str, out: str | Path, steps: int | N
             baselines.setdefault(spec, {})[b] = _cached(cache / f"baseline_{b}_{spec}.json", run_baseline)
 
     # `map` (`impute`): the model kind's settings chosen on validation, started from the
-    # spatio-temporal Gaussian above; kinds whose setting is 0 steps (the start itself) are left out.
+    # baseline of `impute.DEFAULT_START` above; kinds whose setting is 0 steps (the start itself) are left out.
     for model_name, (model, _) in loaded.items():
         map_cfg = default_config(model, bf16=bf16)
         if not map_procedure or map_cfg.steps == 0:
@@ -404,11 +417,11 @@ def reproduce(data_dir: str | Path, preset: str, out: str | Path, steps: int | N
         for spec, full_mask in masks.items():
             def run_map(model: Any = model, full_mask: np.ndarray = full_mask, spec: str = spec,
                         key: str = f"{model_name}_{spec}", cfg: Any = map_cfg) -> ReconstructionSummary:
-                log_line(f"reconstruct {key} (map, {cfg.steps} steps from st_gaussian)")
-                start = baseline_fill("st_gaussian", spec)
+                log_line(f"reconstruct {key} (map, {cfg.steps} steps from {start_name})")
+                start = baseline_fill(start_name, spec)
                 t_start = time.perf_counter()
                 rec = reconstruct(model, truth, full_mask, procedure="map", start=start, map_config=cfg,
-                                  start_precision=precisions[spec])
+                                  start_precision=precisions.get(spec))
                 return recon_summary(rec, truth, full_mask, h, skel, fps) | {
                     "seconds": time.perf_counter() - t_start, "changed_outside_mask": changed_outside_mask(rec, truth, full_mask)}
 

@@ -17,8 +17,11 @@ ascent on it through the flow, every observed entry and every control fixed:
 * priors (optional): ``anchor`` * |X - start|^2 (cm^2) keeps the solution near its start --
   or, with ``anchor_metric="gaussian"`` and a spatio-temporal Gaussian start, ``anchor`` * 1/2
   (X - start)^T Lambda (X - start) with Lambda that Gaussian's precision of each frame's hidden
-  coordinates given its window (`baselines.FramePrecision`): the start's own log-density,
-  tight where the interpolation is sure (short gaps) and loose where it is not;
+  coordinates (`baselines.FramePrecision`): the start's own log-density, tight where the
+  interpolation is sure (short gaps) and loose where it is not; with ``anchor_metric="joint"``
+  and a ``joint_gaussian`` start, Lambda is its precision of all of a take's hidden entries at
+  once (`baselines.TakePrecision`): it also knows that neighbouring hidden frames move together,
+  so it stops fast wiggles along a gap and lets slow drifts through;
   ``interior_anchor`` weighs the entries of interior gaps (observed on both sides) apart from
   those of gaps at a take's edge;
   ``bone`` * sum of squared bone-length deviations (cm^2) from each take's observed bone
@@ -57,26 +60,26 @@ from .features import n_joints_of, reverse, split
 
 DIRECTIONS = ("forward", "both")
 OBJECTIVES = ("joint", "local")
-ANCHOR_METRICS = ("euclidean", "gaussian")
+ANCHOR_METRICS = ("euclidean", "gaussian", "joint")
 
 #: Per-model settings, chosen on the Bandai validation split for the 30-minute ``cpu``-preset
-#: checkpoints from a spatio-temporal Gaussian start (docs/RESULTS.md, "Round 5";
-#: scripts/choose_map.py).  MG: 250 Adam steps of 0.1 cm on the local objective, a bone prior,
-#: and the gaussian anchor (the start's own per-frame density) at weight 1 for gaps at a take's
-#: edge and 3 for gaps observed on both sides (weights from {0.1, 0.3, 1, 3, 10}; on
-#: validation never worse than the start in any setting checked).  SMG / STMG were not chosen:
-#: 0 steps, i.e. `map` returns its start.  Fields not named take `MapConfig`'s defaults.
+#: checkpoints from the joint Gaussian start (docs/RESULTS.md, "Round 6"; scripts/choose_map.py).
+#: MG: 250 Adam steps of 0.1 cm on the local objective, a bone prior, and the joint anchor (the
+#: start's own density of all hidden entries at once) at weight 10 (weights from {3, 10, 30};
+#: on validation never worse than the start in any setting checked).  SMG / STMG were not
+#: chosen: 0 steps, i.e. `map` returns its start.  Fields not named take `MapConfig`'s defaults.
 MODEL_DEFAULTS: dict[str, dict] = {
-    "mg": {"steps": 250, "objective": "local", "anchor": 1.0, "anchor_metric": "gaussian", "interior_anchor": 3.0,
+    "mg": {"steps": 250, "objective": "local", "anchor": 10.0, "anchor_metric": "joint", "interior_anchor": 10.0,
            "bone": 10.0, "min_gap": 0},
     "smg": {"steps": 0},
     "stmg": {"steps": 0},
 }
 
 
-#: The start `map`'s settings were chosen from: the spatio-temporal Gaussian with the window and
-#: ridge chosen on validation (scripts/choose_baselines.py), fitted on a training split.
-DEFAULT_START = "st_gaussian:half_width=8,ridge_cm2=1e-4"
+#: The start `map`'s settings were chosen from: the joint spatio-temporal Gaussian with the
+#: window and ridge chosen on validation (`baselines.VALIDATED`, scripts/choose_joint_gaussian.py),
+#: fitted on a training split.
+DEFAULT_START = "joint_gaussian:half_width=12,ridge_cm2=1e-4"
 
 
 def default_config(model: Any, **overrides) -> "MapConfig":
@@ -104,7 +107,8 @@ class MapConfig:
             forward model given its past and, with "both", the reverse model given its future).
         anchor: weight (nats per cm^2) of |X - start|^2 ("euclidean"), or of the start's own
             negative log-density 1/2 (X - start)^T Lambda (X - start) ("gaussian").
-        anchor_metric: "euclidean" or "gaussian" (needs `map_impute`'s ``start_precision``).
+        anchor_metric: "euclidean", "gaussian" or "joint" (the last two need `map_impute`'s
+            ``start_precision``).
         interior_anchor: the anchor's weight for entries of interior gaps (hidden runs of a
             marker with observed frames on both sides); None = `anchor`.  The per-frame gaussian
             anchor ignores how strongly neighbouring hidden frames are correlated, which matters
@@ -139,7 +143,7 @@ class MapConfig:
     @property
     def uses_precision(self) -> bool:
         """Whether the anchor reads the start's `baselines.FramePrecision` (the gaussian metric, weighted)."""
-        return self.anchor_metric == "gaussian" and (self.anchor > 0 or (self.interior_anchor or 0) > 0)
+        return self.anchor_metric != "euclidean" and (self.anchor > 0 or (self.interior_anchor or 0) > 0)
 
     def validate(self) -> None:
         if self.directions not in DIRECTIONS:
@@ -214,8 +218,10 @@ def map_impute(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndar
         config: `MapConfig`.
         record: iterations at which to keep the best iterate so far (``report.snapshots``):
             one run then scores several iteration budgets (for choosing `steps` on validation).
-        start_precision: `baselines.FramePrecision` of the start (``st_gaussian``'s
-            ``fill_with_precision`` under the same `hidden`), for ``anchor_metric="gaussian"``.
+        start_precision: for ``anchor_metric="gaussian"``, the start's `baselines.FramePrecision`
+            (``fill_with_precision`` of ``st_gaussian`` / ``joint_gaussian`` under the same
+            `hidden`); for "joint", its `baselines.TakePrecision` (``joint_gaussian``'s
+            ``fill_with_joint_precision``).
 
     Returns the filled clips (observed entries and controls bit-identical to `clips`) and a
     `MapReport`.
@@ -234,11 +240,8 @@ def map_impute(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndar
         raise GraphMoGlowError("map: the start holds NaN/inf at hidden markers")
     interior = short_runs(hidden, t_len + 1)  # every interior run
     weight = np.where(interior, cfg.anchor if cfg.interior_anchor is None else cfg.interior_anchor, cfg.anchor)
-    if cfg.anchor_metric == "gaussian" and weight.any():
-        if start_precision is None:
-            raise GraphMoGlowError("map: the gaussian anchor needs the start's precision (a st_gaussian start)")
-        if start_precision.group.shape != (n, t_len) or start_precision.blocks.shape[1:] != (3 * m, 3 * m):
-            raise GraphMoGlowError("map: the start's precision does not fit the clips")
+    if cfg.uses_precision:
+        _check_precision(cfg.anchor_metric, start_precision, hidden)
     else:
         start_precision = None
     out = clips.copy()
@@ -246,6 +249,8 @@ def map_impute(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndar
     kept = short_runs(hidden, cfg.min_gap)
     if kept.any():  # short gaps keep their start: written now, then seen as observed
         _merge(out, slice(None), kept, split(start)[0], m)
+        if cfg.anchor_metric == "joint" and start_precision is not None:  # the rest given the kept
+            start_precision = start_precision.restrict(hidden, hidden & ~kept)
         clips, hidden = out.copy(), hidden & ~kept
     if not hidden.any():
         report.snapshots = {k: out.copy() for k in record}
@@ -267,7 +272,12 @@ def map_impute(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndar
     try:
         for b0 in batches:
             sl = slice(b0, min(n, b0 + cfg.batch_size))
-            prec = None if start_precision is None else (start_precision.group[sl], start_precision.blocks)
+            if start_precision is None:
+                prec = None
+            elif cfg.anchor_metric == "joint":
+                prec = start_precision.matrices[sl]
+            else:
+                prec = (start_precision.group[sl], start_precision.blocks)
             filled, obj0, obj1, iters, snaps = _optimise(model, clips[sl], hidden[sl], start[sl], starts[sl],
                                                          length, (child, parent), cfg, record, prec, weight[sl])
             _merge(out, sl, hidden, filled, m)
@@ -285,6 +295,26 @@ def map_impute(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndar
     return out, report
 
 
+def _check_precision(metric: str, precision: Any, hidden: np.ndarray) -> None:
+    """The start's precision must be the kind `metric` reads and fit `hidden` (N, T, M)."""
+    from .baselines import FramePrecision, TakePrecision
+
+    n, t_len, m = hidden.shape
+    if metric == "gaussian":
+        if not isinstance(precision, FramePrecision):
+            raise GraphMoGlowError("map: the gaussian anchor needs the start's per-frame precision "
+                                   "(a st_gaussian or joint_gaussian start's fill_with_precision)")
+        if precision.group.shape != (n, t_len) or precision.blocks.shape[1:] != (3 * m, 3 * m):
+            raise GraphMoGlowError("map: the start's precision does not fit the clips")
+    else:
+        if not isinstance(precision, TakePrecision):
+            raise GraphMoGlowError("map: the joint anchor needs the start's joint precision "
+                                   "(a joint_gaussian start's fill_with_joint_precision)")
+        sizes = [q.shape[0] for q in precision.matrices]
+        if sizes != list(hidden.sum(axis=(1, 2)) * 3):
+            raise GraphMoGlowError("map: the start's joint precision does not fit the hidden markers")
+
+
 def _merge(out: np.ndarray, sl: slice, hidden: np.ndarray, poses: np.ndarray, m: int) -> None:
     """Write the hidden entries of `poses` (B, T, M, 3) into rows `sl` of `out` (N, T, D)."""
     pose = split(out[sl])[0].copy()
@@ -294,7 +324,7 @@ def _merge(out: np.ndarray, sl: slice, hidden: np.ndarray, poses: np.ndarray, m:
 
 def _optimise(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndarray, starts: np.ndarray,
               length: int, bones: tuple[np.ndarray, np.ndarray], cfg: MapConfig, record: tuple[int, ...],
-              precision: tuple[np.ndarray, np.ndarray] | None, weight: np.ndarray):
+              precision: Any, weight: np.ndarray):
     """One batch: returns the (B, T, M, 3) poses (filled where hidden), the start and final
     objectives per take, the iterations run and the recorded snapshots."""
     b, _, d = clips.shape
@@ -330,8 +360,19 @@ def _optimise(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndarr
     w = weight[rows, frames]  # (B, L, M) the anchor's weight per entry
     anchored = bool((w * crop_hidden).any())
     root_w = torch.as_tensor(np.sqrt(w), device=dev, dtype=dt)[..., None]  # (B, L, M, 1)
-    lam = None
-    if precision is not None:  # (B, L, 3M, 3M): each crop frame's block, zero where nothing is hidden
+    lam = joint = None
+    if cfg.anchor_metric == "joint" and precision is not None:  # one sparse block-diagonal matrix
+        import scipy.sparse
+
+        big = scipy.sparse.block_diag(precision, format="coo") if precision else None
+        sizes = [q.shape[0] for q in precision]
+        if big is None or big.shape[0] != int(crop_hidden.sum()) * 3 or sizes != list(crop_hidden.sum(axis=(1, 2)) * 3):
+            raise GraphMoGlowError("map: the start's joint precision does not fit the hidden markers")
+        joint = (torch.sparse_coo_tensor(np.vstack([big.row, big.col]), big.data, big.shape, device=dev,
+                                         dtype=torch.float64, check_invariants=True).coalesce(),
+                 torch.as_tensor(np.repeat(np.arange(b), sizes), device=dev),
+                 mask.expand(b, length, m, 3))
+    elif precision is not None:  # (B, L, 3M, 3M): each crop frame's block, zero where nothing is hidden
         group, blocks = precision
         blocks = np.concatenate([blocks, np.zeros((1, *blocks.shape[1:]))])  # index -1: the zero block
         used, index = np.unique(group[rows, frames], return_inverse=True)
@@ -346,7 +387,12 @@ def _optimise(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndarr
         if rev_control is not None:
             rev = torch.cat([flat.flip(1), rev_control], dim=-1)
             total = total + model.log_prob(rev, history_from=None if past is None else rev.detach()).sum(dim=1)
-        if anchored and lam is not None:  # 1/2 (W^1/2 d)^T Lambda (W^1/2 d), W the per-entry weights
+        if anchored and joint is not None:  # 1/2 (W^1/2 d)^T Q (W^1/2 d) over each take's hidden entries
+            q, take_of, entries = joint
+            step = ((p - x0) * root_w).expand(b, length, m, 3)[entries].to(torch.float64)
+            quad = step * torch.sparse.mm(q, step[:, None])[:, 0]
+            total = total - 0.5 * torch.zeros(b, dtype=torch.float64, device=dev).index_add(0, take_of, quad).to(dt)
+        elif anchored and lam is not None:  # 1/2 (W^1/2 d)^T Lambda (W^1/2 d), W the per-entry weights
             step = ((p - x0) * mask * root_w).reshape(b, length, 3 * m)
             total = total - 0.5 * torch.einsum("bli,blij,blj->b", step, lam, step)
         elif anchored:
@@ -411,9 +457,11 @@ def parse_start(spec: str) -> tuple[str, dict]:
 
 
 def baseline_start(spec: str, data_dir: str | None, clips: np.ndarray, hidden: np.ndarray,
-                   precision: bool = False) -> tuple[np.ndarray, Any]:
+                   precision: str | None = None) -> tuple[np.ndarray, Any]:
     """A baseline fill (NAME[:key=value,...]) fitted on the training split of `data_dir`, and
-    with `precision` its `baselines.FramePrecision` (None otherwise; ``st_gaussian`` only)."""
+    the precision the anchor metric `precision` reads: "gaussian", the per-frame
+    `baselines.FramePrecision` (``st_gaussian``, ``joint_gaussian``); "joint", the
+    `baselines.TakePrecision` (``joint_gaussian``); None: no precision (None returned)."""
     from .baselines import make_filler
     from .data import load_prepared
 
@@ -421,10 +469,16 @@ def baseline_start(spec: str, data_dir: str | None, clips: np.ndarray, hidden: n
     if not data_dir:
         raise GraphMoGlowError(f"--map-start {name} is fitted on training data: give --data DIR (a prepared folder), "
                                "or --map-start fill")
-    if precision and name not in ("st_gaussian", "gaussian"):
-        raise GraphMoGlowError(f"--map-start {name} has no precision for the gaussian anchor: use st_gaussian")
-    filler = make_filler(name, **kwargs).fit(load_prepared(data_dir).clips("train"))
+    filler = make_filler(name, **kwargs)
+    if precision == "gaussian" and not filler.has_precision:
+        raise GraphMoGlowError(f"--map-start {name} has no precision for the gaussian anchor: "
+                               "use st_gaussian or joint_gaussian")
+    if precision == "joint" and name != "joint_gaussian":
+        raise GraphMoGlowError(f"--map-start {name} has no joint precision for the joint anchor: use joint_gaussian")
+    filler.fit(load_prepared(data_dir).clips("train"))
     clips = np.where(np.isnan(clips), 0.0, clips)
-    if precision:
+    if precision == "gaussian":
         return filler.fill_with_precision(clips, hidden)
+    if precision == "joint":
+        return filler.fill_with_joint_precision(clips, hidden)
     return filler.fill(clips, hidden), None

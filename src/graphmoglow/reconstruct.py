@@ -184,8 +184,10 @@ def reconstruct(
         seed: seeds the latent draws; the same seed gives the same output.
         start: ``map`` only: (N, T, D) the fill to start from (default: the ``fill`` procedure).
         map_config: ``map`` only: an `impute.MapConfig` (None: the model kind's, `impute.default_config`).
-        start_precision: ``map`` only: the start's `baselines.FramePrecision` (a ``st_gaussian``
-            start's ``fill_with_precision``), for the gaussian anchor.
+        start_precision: ``map`` only: what the anchor metric reads -- for "gaussian" the start's
+            `baselines.FramePrecision` (``fill_with_precision`` of a ``st_gaussian`` or
+            ``joint_gaussian`` start), for "joint" its `baselines.TakePrecision`
+            (``joint_gaussian``'s ``fill_with_joint_precision``).
 
     Returns a copy of `clips` (float32, float64 for a float64 model) in which only the hidden
     pose entries are replaced (observed values and controls are bit-identical).
@@ -217,9 +219,10 @@ def reconstruct(
 
         map_config = map_config or default_config(model)
         if start_precision is None and map_config.uses_precision:
+            how = ("fill_with_joint_precision" if map_config.anchor_metric == "joint" else "fill_with_precision")
             raise GraphMoGlowError(
-                "map's gaussian anchor (the chosen setting) needs a st_gaussian start and its precision: "
-                "start, start_precision = make_filler('st_gaussian').fit(train).fill_with_precision(clips, hidden); "
+                f"map's {map_config.anchor_metric} anchor (the chosen setting) needs a Gaussian start and its precision: "
+                f"start, start_precision = make_filler('joint_gaussian').fit(train).{how}(clips, hidden); "
                 "or map_config=default_config(model, anchor_metric='euclidean')")
         if start is None:
             start = reconstruct(model, clips, hidden, "fill", samples, combine, seed)
@@ -388,10 +391,12 @@ def reconstruct_file(cfg: ReconstructConfig) -> Path:
     start = precision = None
     if cfg.procedure == "map":
         if cfg.map_start != "fill":
-            start, precision = baseline_start(cfg.map_start, cfg.data, clips, hidden, precision=map_cfg.uses_precision)
+            start, precision = baseline_start(cfg.map_start, cfg.data, clips, hidden,
+                                              precision=map_cfg.anchor_metric if map_cfg.uses_precision else None)
         elif map_cfg.uses_precision:
-            raise GraphMoGlowError("map's gaussian anchor (--map-anchor-metric gaussian) needs a st_gaussian "
-                                   "--map-start and --data; with --map-start fill use --map-anchor-metric euclidean")
+            raise GraphMoGlowError(f"map's {map_cfg.anchor_metric} anchor (--map-anchor-metric {map_cfg.anchor_metric}) "
+                                   "needs a Gaussian --map-start and --data; with --map-start fill use "
+                                   "--map-anchor-metric euclidean")
     out = reconstruct(model, clips, hidden, cfg.procedure, cfg.samples, cfg.combine, cfg.seed, start, map_cfg,
                       precision)
     extra: dict = {}
@@ -462,8 +467,9 @@ def add_reconstruct_arguments(p: argparse.ArgumentParser) -> None:
     for name, what in (("anchor", "|X - start|^2"), ("bone", "squared bone-length deviations")):
         p.add_argument(f"--map-{name}", type=float, default=getattr(d, f"map_{name}"), help=f"map: weight of {what} (nats/cm^2)")
     p.add_argument("--map-anchor-metric", choices=ANCHOR_METRICS, default=d.map_anchor_metric,
-                   help="map: euclidean = |X - start|^2; gaussian = the st_gaussian start's own negative "
-                        "log-density, tight where it is sure of a frame, loose where it is not")
+                   help="map: euclidean = |X - start|^2; gaussian = a Gaussian start's own negative "
+                        "log-density per frame, tight where it is sure of a frame, loose where it is not; "
+                        "joint = a joint_gaussian start's density of all hidden entries at once")
     p.add_argument("--map-interior-anchor", type=float, default=d.map_interior_anchor,
                    help="map: the anchor's weight in gaps observed on both sides (default: the chosen setting)")
     p.add_argument("--map-bf16", action="store_true", default=d.map_bf16,
