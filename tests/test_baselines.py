@@ -231,9 +231,6 @@ def test_gaussian_field_energy_is_the_product_of_the_window_densities(rng):
     got = field.energy(torch.as_tensor(moved)).numpy() - field.energy(torch.as_tensor(pose)).numpy()
     want = [dense(moved[i]) - dense(pose[i]) for i in range(2)]  # frames far from a hidden one cancel
     np.testing.assert_allclose(got, want, rtol=1e-7, atol=1e-9)
-    one = field.select(np.array([1]))
-    np.testing.assert_allclose(one.energy(torch.as_tensor(moved[1:])).numpy() - one.energy(torch.as_tensor(pose[1:])).numpy(),
-                               want[1:], rtol=1e-7, atol=1e-9)
     with pytest.raises(GraphMoGlowError, match="joints"):
         filler.gaussian_field(mask[..., :-1])
 

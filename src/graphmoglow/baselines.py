@@ -112,14 +112,6 @@ class GaussianField:
     mean: np.ndarray
     precision: np.ndarray
 
-    def select(self, takes: np.ndarray) -> "GaussianField":
-        """The frames of `takes` (indices into the first axis), renumbered 0..len(takes)-1."""
-        where = np.full(int(max(self.frames[:, 0].max(initial=-1), takes.max(initial=-1))) + 1, -1)
-        where[takes] = np.arange(len(takes))
-        keep = where[self.frames[:, 0]] >= 0
-        frames = np.stack([where[self.frames[keep, 0]], self.frames[keep, 1]], axis=1)
-        return GaussianField(self.half_width, frames, self.pattern[keep], self.mean, self.precision)
-
     def energy(self, pose: "torch.Tensor") -> "torch.Tensor":
         """Negative log-density (nats, up to a constant) of `pose` (B, T, 3M), cm, per take (B,);
         differentiable, computed in float64."""

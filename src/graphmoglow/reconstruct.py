@@ -27,7 +27,7 @@ Three procedures (``--procedure``):
 * ``map`` -- the missing entries that maximise the flow's exact log-likelihood of the whole
   take (forward and time-reversed), every observed entry fixed (`graphmoglow.impute`),
   started from a cheap fill: a baseline fitted on a prepared folder's training split (the CLI's
-  default, the spatio-temporal Gaussian: ``--data DIR``), or the ``fill`` procedure
+  default, the joint spatio-temporal Gaussian: ``--data DIR``), or the ``fill`` procedure
   (``--map-start fill``; also what `reconstruct` uses when given no start).
 
 Improvement over one sample (``--samples N --combine best|mean``): N candidate poses per
