@@ -238,3 +238,12 @@ def test_interior_anchor_weighs_interior_gaps_apart_from_edge_gaps():
     assert np.array_equal(same, plain)  # None = the anchor
     held, _ = map_impute(model, clips, hidden, start, MapConfig(steps=8, lr=0.3, anchor=0.5, interior_anchor=1e6))
     assert moved(held, inner) < 0.05 * moved(plain, inner) and moved(held, edge) > 0.3
+
+
+def test_tol_zero_runs_every_step_and_a_large_tol_stops_early():
+    model, data = tiny_model("mg")
+    clips, hidden, start = _take(model, data)
+    _, every = map_impute(model, clips, hidden, start, MapConfig(steps=15, lr=0.3, tol=0.0, patience=2))
+    assert every.iterations == [15]
+    _, early = map_impute(model, clips, hidden, start, MapConfig(steps=15, lr=0.3, tol=1e6, patience=2))
+    assert early.iterations[0] < 15
