@@ -24,7 +24,13 @@ import torch
 from graphmoglow.baselines import make_filler
 from graphmoglow.checkpoint import load_checkpoint
 from graphmoglow.data import load_prepared
-from graphmoglow.impute import DEFAULT_START, MapConfig, map_impute, parse_start
+from graphmoglow.impute import (
+    DEFAULT_START,
+    MapConfig,
+    fill_start,
+    map_impute,
+    parse_start,
+)
 from graphmoglow.masks import parse_mask
 from graphmoglow.metrics.errors import hidden_marker_error
 
@@ -120,12 +126,9 @@ def main() -> int:
     for kind in args.kinds.split(","):
         for spec in args.settings.split(","):
             hidden = masks_for(kind, spec, n, t_len, m, h, skel, fps, args.seed)
-            metrics = args.anchor_metric.split(",")
-            start, precision = start_filler.fill(clips, hidden), {"euclidean": None}
-            if "gaussian" in metrics:
-                start, precision["gaussian"] = start_filler.fill_with_precision(clips, hidden)
-            if "joint" in metrics:
-                start, precision["joint"] = start_filler.fill_with_joint_precision(clips, hidden)
+            precision = {}
+            for metric in args.anchor_metric.split(","):  # the same fill each time; its precision per metric
+                start, precision[metric] = fill_start(start_filler, clips, hidden, metric)
             base = hidden_marker_error(start, clips, hidden)["mean_cm"]
             grid = [(float(lr), dirs, ob, float(an), None if ia == "same" else float(ia), metric, float(bo))
                     for lr in args.lr.split(",") for dirs in args.directions.split(",")

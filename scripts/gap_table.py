@@ -36,7 +36,7 @@ import torch
 from graphmoglow.baselines import VALIDATED, make_filler
 from graphmoglow.checkpoint import load_checkpoint, resolve_checkpoint
 from graphmoglow.data import load_prepared
-from graphmoglow.impute import DEFAULT_START, default_config, map_impute, parse_start
+from graphmoglow.impute import DEFAULT_START, default_config, fill_start, map_impute, parse_start
 from graphmoglow.metrics.bones import bone_analysis
 from graphmoglow.metrics.errors import hidden_marker_error
 from graphmoglow.metrics.footsteps import foot_skating
@@ -221,9 +221,7 @@ def main() -> int:
                     t0 = time.perf_counter()  # map's time includes its start and the start's precision
                     metric = cfg.anchor_metric if cfg.uses_precision else None
                     if metric not in starts:
-                        starts[metric] = (start_filler.fill_with_joint_precision(truth, hidden) if metric == "joint" else
-                                          start_filler.fill_with_precision(truth, hidden) if metric == "gaussian" else
-                                          (start_filler.fill(truth, hidden), None))
+                        starts[metric] = fill_start(start_filler, truth, hidden, metric)
                     start, precision = starts[metric]
                     filled, _ = map_impute(model, truth, hidden, start, cfg, start_precision=precision)
                     add(kind, joints, "map", name, score(filled, truth, hidden, skel, fps), time.perf_counter() - t0)

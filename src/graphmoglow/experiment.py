@@ -283,7 +283,7 @@ def reproduce(data_dir: str | Path, preset: str, out: str | Path, steps: int | N
 
     from .baselines import make_filler
     from .checkpoint import load_checkpoint
-    from .impute import DEFAULT_START, default_config, parse_start
+    from .impute import DEFAULT_START, default_config, fill_start, parse_start
     from .reconstruct import reconstruct
     from .evaluate import evaluate_sequences
     from .figures import report_figures
@@ -366,8 +366,8 @@ def reproduce(data_dir: str | Path, preset: str, out: str | Path, steps: int | N
     start_metric = metrics.pop() if metrics else None
 
     def baseline_fill(b: str, spec: str) -> np.ndarray:
-        """Baseline `b`'s fill of the test sequences under `spec`; the spatio-temporal Gaussian's
-        is kept, since it is also `map`'s start (computed once)."""
+        """Baseline `b`'s fill of the test sequences under `spec`; that of `map`'s start (and its
+        precision) is kept, as `map` reads it too (computed once)."""
         if (b, spec) in fills:
             return fills[b, spec]
         filler = make_filler(b)
@@ -384,15 +384,10 @@ def reproduce(data_dir: str | Path, preset: str, out: str | Path, steps: int | N
             filler.fit(train_windows, val_windows, vmask)
         else:
             filler.fit(train_windows)
-        if b == start_name and start_metric == "joint":
-            rec, precisions[spec] = filler.fill_with_joint_precision(truth.copy(), masks[spec])
-        elif b == start_name and start_metric == "gaussian":
-            rec, precisions[spec] = filler.fill_with_precision(truth.copy(), masks[spec])
-        else:
-            rec = filler.fill(truth.copy(), masks[spec])
-        if b == start_name:
-            fills[b, spec] = rec
-        return rec
+        if b != start_name:
+            return filler.fill(truth.copy(), masks[spec])
+        fills[b, spec], precisions[spec] = fill_start(filler, truth.copy(), masks[spec], start_metric)
+        return fills[b, spec]
 
     for spec in SETTINGS.values():
         if spec == "none":

@@ -145,7 +145,7 @@ class MapConfig:
 
     @property
     def uses_precision(self) -> bool:
-        """Whether the anchor reads the start's `baselines.FramePrecision` (the gaussian metric, weighted)."""
+        """Whether the anchor reads the start's precision (the gaussian or joint metric, weighted)."""
         return self.anchor_metric != "euclidean" and (self.anchor > 0 or (self.interior_anchor or 0) > 0)
 
     def validate(self) -> None:
@@ -367,10 +367,8 @@ def _optimise(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndarr
     if cfg.anchor_metric == "joint" and precision is not None:  # one sparse block-diagonal matrix
         import scipy.sparse
 
-        big = scipy.sparse.block_diag(precision, format="coo") if precision else None
+        big = scipy.sparse.block_diag(precision, format="coo")  # sizes checked by `_check_precision`
         sizes = [q.shape[0] for q in precision]
-        if big is None or big.shape[0] != int(crop_hidden.sum()) * 3 or sizes != list(crop_hidden.sum(axis=(1, 2)) * 3):
-            raise GraphMoGlowError("map: the start's joint precision does not fit the hidden markers")
         joint = (torch.sparse_coo_tensor(np.vstack([big.row, big.col]), big.data, big.shape, device=dev,
                                          dtype=torch.float64, check_invariants=True).coalesce(),
                  torch.as_tensor(np.repeat(np.arange(b), sizes), device=dev),
@@ -479,9 +477,15 @@ def baseline_start(spec: str, data_dir: str | None, clips: np.ndarray, hidden: n
     if precision == "joint" and name != "joint_gaussian":
         raise GraphMoGlowError(f"--map-start {name} has no joint precision for the joint anchor: use joint_gaussian")
     filler.fit(load_prepared(data_dir).clips("train"))
-    clips = np.where(np.isnan(clips), 0.0, clips)
-    if precision == "gaussian":
+    return fill_start(filler, np.where(np.isnan(clips), 0.0, clips), hidden, precision)
+
+
+def fill_start(filler: Any, clips: np.ndarray, hidden: np.ndarray, metric: str | None) -> tuple[np.ndarray, Any]:
+    """A fitted baseline's fill of `clips` under `hidden`, and the precision anchor metric
+    `metric` reads ("gaussian": ``fill_with_precision``; "joint": ``fill_with_joint_precision``;
+    None or "euclidean": none, None returned)."""
+    if metric == "gaussian":
         return filler.fill_with_precision(clips, hidden)
-    if precision == "joint":
+    if metric == "joint":
         return filler.fill_with_joint_precision(clips, hidden)
     return filler.fill(clips, hidden), None
