@@ -74,12 +74,45 @@ def render(metas: list[dict]) -> str:
     return "\n".join(out)
 
 
+def stop_step(trace: list[float], tol: float, patience: int, min_steps: int) -> int:
+    """The iteration at which `impute.map_impute`'s early stop (tol, patience, min_steps) would
+    have ended a batch whose best-objective trace (nats per hidden entry) is `trace`."""
+    for it in range(len(trace)):
+        if it >= min_steps and it >= patience and trace[it] - trace[it - patience] < tol:
+            return it
+    return len(trace) - 1
+
+
+def render_stops(metas: list[dict], rules: list[tuple[float, int, int]]) -> str:
+    """Markdown: per row and early-stop rule, where each batch would stop (the largest over its
+    batches) and the error at the first recorded budget at or after it (vs the last budget)."""
+    out = ["| setting | anchor | rule (tol, patience, min) | stops at | error there | error at the last |",
+           "|---|---|---|---|---|---|"]
+    for r in (r for meta in metas for r in meta["rows"] if "objective_trace" in r):
+        errs = {int(b): e for b, e in r["error_cm_by_steps"].items()}
+        for tol, patience, low in rules:
+            stop = max(stop_step(tr, tol, patience, low) for tr in r["objective_trace"])
+            after = [b for b in sorted(errs) if b - 1 >= stop] or [max(errs)]  # budget b = iterate b - 1
+            out.append(f"| {r['setting']}, {r['kind']} | {anchor_text(r)} | {tol:g}, {patience}, {low} | {stop} | "
+                       f"{errs[after[0]]:.3f} ({after[0]} steps) | {errs[max(errs)]:.3f} |")
+    return "\n".join(out)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     if "--show" in sys.argv:
-        print(render([json.loads(Path(p).read_text()) for p in sys.argv[sys.argv.index("--show") + 1 :]]))
+        args = sys.argv[sys.argv.index("--show") + 1 :]
+        rules = []
+        if "--stop" in args:  # --stop TOL:PATIENCE:MIN[,...]: where those early stops would end
+            k = args.index("--stop")
+            rules = [tuple(f(v) for f, v in zip((float, int, int), rule.split(":"))) for rule in args[k + 1].split(",")]
+            args = args[:k] + args[k + 2 :]
+        metas = [json.loads(Path(p).read_text()) for p in args]
+        print(render_stops(metas, rules) if rules else render(metas))
         return 0
-    ap.add_argument("--show", nargs="+", metavar="JSON", help="print earlier runs' JSON as markdown and exit")
+    ap.add_argument("--show", nargs="+", metavar="JSON",
+                    help="print earlier runs' JSON as markdown and exit; with --stop TOL:PATIENCE:MIN[,...], where "
+                         "those early stops would have ended each row (rows that recorded their objective trace)")
     ap.add_argument("--checkpoint", required=True)
     ap.add_argument("--data", required=True)
     ap.add_argument("--split", default="val", choices=["val", "test"])
@@ -148,7 +181,8 @@ def main() -> int:
                        "directions": directions, "objective": objective, "anchor": anchor,
                        "anchor_metric": metric, "interior_anchor": inner, "bone": bone, "min_gap": args.min_gap,
                        "error_cm_by_steps": errs, "wall_s": wall, "n_windows": n,
-                       "objective_gain_nats": float(np.mean(rep.final_objective - rep.start_objective))}
+                       "objective_gain_nats": float(np.mean(rep.final_objective - rep.start_objective)),
+                       "objective_trace": [np.round(tr, 6).tolist() for tr in rep.traces]}
                 rows.append(row)
                 save(rows)  # after every row: a stopped run keeps what it measured
                 print(f"{kind:7s} {spec:20s} start {base:.3f} | lr {lr:<4} {directions:7s} {objective:5s} a {anchor:<5g}{metric[0]}{'' if inner is None else f' i {inner:g}'} b {bone:<5g} | "

@@ -247,3 +247,19 @@ def test_tol_zero_runs_every_step_and_a_large_tol_stops_early():
     assert every.iterations == [15]
     _, early = map_impute(model, clips, hidden, start, MapConfig(steps=15, lr=0.3, tol=1e6, patience=2))
     assert early.iterations[0] < 15
+
+
+def test_min_steps_holds_the_early_stop_and_the_trace_is_what_it_reads():
+    model, data = tiny_model("mg")
+    clips, hidden, start = _take(model, data)
+    _, early = map_impute(model, clips, hidden, start, MapConfig(steps=15, lr=0.3, tol=1e6, patience=2))
+    assert early.iterations == [2]  # a huge tol stops as soon as `patience` iterations exist
+    _, held = map_impute(model, clips, hidden, start, MapConfig(steps=15, lr=0.3, tol=1e6, patience=2, min_steps=9))
+    assert held.iterations == [9]
+    trace = held.traces[0]
+    assert trace.shape == (10,) and np.all(np.diff(trace) >= 0)  # the best objective, one entry per iteration
+    # the trace is the batch's best objective per hidden entry: at the end, the final objectives' sum
+    n_hidden = 3 * int(hidden.sum())
+    np.testing.assert_allclose(trace[-1], held.final_objective.sum() / n_hidden, rtol=1e-5)
+    with pytest.raises(GraphMoGlowError, match="min_steps"):
+        MapConfig(min_steps=-1).validate()

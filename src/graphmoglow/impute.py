@@ -121,8 +121,11 @@ class MapConfig:
             many frames keep their start: on short gaps an interpolation from both sides beats
             what the likelihood moves it to (docs/RESULTS.md); 0 = none.
         tol: early stop when no take's objective improved by more than `tol` nats per hidden
-            entry over the last `patience` iterations.
+            entry over the last `patience` iterations; 0 = run every step.
         patience: see `tol`.
+        min_steps: the early stop is not checked before this many iterations (under the
+            gaussian and joint anchors the first Adam steps lower the objective, which an
+            early stop would take for convergence).
         batch_size: takes optimised together.
         bf16: bfloat16 autocast in the model's LSTMs / graph convolutions.
         progress: a tqdm bar over batches.
@@ -139,6 +142,7 @@ class MapConfig:
     min_gap: int = 0
     tol: float = 1e-4
     patience: int = 10
+    min_steps: int = 0
     batch_size: int = 64
     bf16: bool = False
     progress: bool = False
@@ -156,8 +160,8 @@ class MapConfig:
         if self.anchor_metric not in ANCHOR_METRICS:
             raise GraphMoGlowError(f"map anchor metric must be one of {', '.join(ANCHOR_METRICS)}, "
                                    f"got {self.anchor_metric!r}")
-        if self.steps < 0 or self.lr <= 0 or self.batch_size < 1 or self.patience < 1:
-            raise GraphMoGlowError("map needs steps >= 0, lr > 0, batch_size >= 1, patience >= 1")
+        if self.steps < 0 or self.lr <= 0 or self.batch_size < 1 or self.patience < 1 or self.min_steps < 0:
+            raise GraphMoGlowError("map needs steps >= 0, lr > 0, batch_size >= 1, patience >= 1, min_steps >= 0")
         if self.anchor < 0 or self.bone < 0 or (self.interior_anchor or 0) < 0:
             raise GraphMoGlowError("map prior weights must be >= 0")
         if self.min_gap < 0:
@@ -167,11 +171,13 @@ class MapConfig:
 @dataclass
 class MapReport:
     """What the optimisation did: per take the objective (nats) at the start and at the end,
-    and the iterations run per batch."""
+    the iterations run per batch, and per batch the trace of its best objective (nats per
+    hidden entry, summed over its takes) at every iteration -- what the early stop reads."""
 
     start_objective: np.ndarray
     final_objective: np.ndarray
     iterations: list[int] = field(default_factory=list)
+    traces: list[np.ndarray] = field(default_factory=list)
     #: iteration -> (N, T, D) the result had the run stopped there (``record=`` of `map_impute`)
     snapshots: dict[int, np.ndarray] = field(default_factory=dict)
 
@@ -281,7 +287,7 @@ def map_impute(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndar
                 prec = start_precision.matrices[sl]
             else:
                 prec = (start_precision.group[sl], start_precision.blocks)
-            filled, obj0, obj1, iters, snaps = _optimise(model, clips[sl], hidden[sl], start[sl], starts[sl],
+            filled, obj0, obj1, iters, snaps, trace = _optimise(model, clips[sl], hidden[sl], start[sl], starts[sl],
                                                          length, (child, parent), cfg, record, prec, weight[sl])
             _merge(out, sl, hidden, filled, m)
             for k, poses in snaps.items():
@@ -290,6 +296,7 @@ def map_impute(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndar
                 _merge(report.snapshots[k], sl, hidden, poses, m)
             report.start_objective[sl], report.final_objective[sl] = obj0, obj1
             report.iterations.append(iters)
+            report.traces.append(trace)
     finally:
         for p, g in zip(model.parameters(), grads):
             p.requires_grad_(g)
@@ -329,7 +336,8 @@ def _optimise(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndarr
               length: int, bones: tuple[np.ndarray, np.ndarray], cfg: MapConfig, record: tuple[int, ...],
               precision: Any, weight: np.ndarray):
     """One batch: returns the (B, T, M, 3) poses (filled where hidden), the start and final
-    objectives per take, the iterations run and the recorded snapshots."""
+    objectives per take, the iterations run, the recorded snapshots and the trace of the best
+    objective (nats per hidden entry)."""
     b, _, d = clips.shape
     m = n_joints_of(d)
     ref = model.mean
@@ -423,7 +431,8 @@ def _optimise(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndarr
         history.append(float(best_obj.sum()))
         if it in record:
             snaps[it] = torch.where(mask, best, obs).detach().cpu().numpy()
-        converged = len(history) > cfg.patience and (history[-1] - history[-1 - cfg.patience]) / n_hidden < cfg.tol
+        converged = (it >= cfg.min_steps and len(history) > cfg.patience
+                     and (history[-1] - history[-1 - cfg.patience]) / n_hidden < cfg.tol)
         if last or converged:
             break
         opt.zero_grad(set_to_none=True)
@@ -438,7 +447,8 @@ def _optimise(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndarr
     pose = torch.where(mask, best, obs).detach().cpu().numpy()
     for k in record:  # stopped early: later budgets end where the run ended
         snaps.setdefault(k, pose)
-    return uncrop(pose), obj0.cpu().numpy(), best_obj.cpu().numpy(), iters, {k: uncrop(v) for k, v in snaps.items()}
+    return (uncrop(pose), obj0.cpu().numpy(), best_obj.cpu().numpy(), iters, {k: uncrop(v) for k, v in snaps.items()},
+            np.asarray(history) / n_hidden)
 
 
 def parse_start(spec: str) -> tuple[str, dict]:
