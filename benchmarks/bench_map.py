@@ -1,0 +1,92 @@
+"""`map` gap filling speed: seconds per setting for a split's windows, per torch thread count.
+
+    python benchmarks/bench_map.py --data prepared/bandai_v2 --checkpoint out/cpu/mg/best.pt \
+        --kinds paper,gap0.25,gap1 --threads 1,2 --steps 30
+
+For each setting (gap kind x marker set, as `scripts/gap_table.py` builds them; seed 2): the
+joint Gaussian start (`impute.DEFAULT_START`, fitted once on the training split), then
+`impute.map_impute` with the checkpoint's validated settings (`impute.default_config`), but
+1 and `--steps` iterations and no early stop, once per thread count; their difference is the
+cost of an iteration alone.  It is constant for a setting (the crop length and batch are fixed),
+so the default's full run costs fill + setup + iterations x seconds per iteration -- printed as
+``full_s`` beside the measured figures (an early stop only shortens it).
+All thread counts run in one process, on the same inputs: compare them as ratios.
+
+The last line printed is a JSON object with one row per setting and thread count.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from graphmoglow.baselines import make_filler
+from graphmoglow.checkpoint import load_checkpoint
+from graphmoglow.data import load_prepared
+from graphmoglow.impute import DEFAULT_START, default_config, fill_start, map_impute, parse_start
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+from choose_map import masks_for  # noqa: E402  (the masks of choose_map / gap_table)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--data", required=True, help="a prepared dataset (graphmoglow prepare)")
+    p.add_argument("--checkpoint", required=True)
+    p.add_argument("--split", default="test", choices=["train", "val", "test"])
+    p.add_argument("--kinds", default="paper,gap0.25,gap1")
+    p.add_argument("--settings", default="right_arm")
+    p.add_argument("--threads", default="1,2", help="torch thread counts, comma-separated")
+    p.add_argument("--steps", type=int, default=21, help="iterations timed per setting and thread count (>= 2)")
+    p.add_argument("--seed", type=int, default=2)
+    args = p.parse_args()
+    if args.steps < 2:
+        p.error("--steps must be >= 2")
+
+    model, _ = load_checkpoint(args.checkpoint)
+    data = load_prepared(args.data)
+    clips = data.windows(args.split).astype(np.float32)
+    n, t_len, _ = clips.shape
+    name, kwargs = parse_start(DEFAULT_START)
+    t0 = time.perf_counter()
+    filler = make_filler(name, **kwargs).fit(data.clips("train"))
+    fit_s = time.perf_counter() - t0
+    default = default_config(model)
+    rows = []
+    for kind in args.kinds.split(","):
+        for spec in args.settings.split(","):
+            hidden = masks_for(kind, spec, n, t_len, data.skeleton.n_joints, model.history, data.skeleton,
+                               data.fps, args.seed)
+            for threads in (int(k) for k in args.threads.split(",")):
+                torch.set_num_threads(threads)
+                t0 = time.perf_counter()
+                start, precision = fill_start(filler, clips, hidden, default.anchor_metric)
+                fill_s = time.perf_counter() - t0
+                walls = []
+                for steps in (1, args.steps):  # the difference: the iterations alone, without the setup
+                    cfg = default_config(model, steps=steps, tol=0.0, bf16=True)
+                    t0 = time.perf_counter()
+                    map_impute(model, clips, hidden, start, cfg, start_precision=precision)
+                    walls.append(time.perf_counter() - t0)
+                per_it = (walls[1] - walls[0]) / (args.steps - 1)
+                setup = walls[0] - per_it
+                row = {"kind": kind, "setting": spec, "threads": threads, "windows": n, "fill_s": round(fill_s, 2),
+                       "setup_s": round(setup, 2), "s_per_iteration": round(per_it, 4),
+                       "default_steps": default.steps, "full_s": round(fill_s + setup + per_it * default.steps, 1)}
+                rows.append(row)
+                print(f"{kind:8s} {spec:12s} threads {threads}: fill {fill_s:6.1f} s, setup {setup:5.1f} s, "
+                      f"{per_it:6.3f} s/iteration, {default.steps} iterations -> {row['full_s']:6.1f} s", flush=True)
+    print(json.dumps({"benchmark": "map", "checkpoint": args.checkpoint, "split": args.split, "fit_s": round(fit_s, 1),
+                      "cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(), "rows": rows}))
+
+
+if __name__ == "__main__":
+    main()
