@@ -8,7 +8,8 @@ in the window -- chooses on validation:
 
 * ``pca``: k components; ``st_gaussian``: half-width h (frames t-h..t+h) and ridge (cm^2);
   ``td_pca``: h and k.  ``linear``, ``cubic`` and the per-frame ``gaussian`` have nothing to
-  choose.
+  choose.  ``joint_gaussian`` (round 6) has its own script, `scripts/choose_joint_gaussian.py`:
+  one solve per take costs more than this grid affords.
 
 Errors: the hidden-marker error (mean Euclidean error of the hidden joints, cm, root frame,
 `graphmoglow.metrics.errors.hidden_marker_error`).  The validation numbers are those of the

@@ -63,19 +63,22 @@ OBJECTIVES = ("joint", "local")
 ANCHOR_METRICS = ("euclidean", "gaussian", "joint")
 
 #: Per-model settings, chosen on the Bandai validation split for the 30-minute ``cpu``-preset
-#: checkpoints from the joint Gaussian start (docs/RESULTS.md, "Round 6"; scripts/choose_map.py).
-#: MG: 250 Adam steps of 0.1 cm on the local objective, a bone prior, and the joint anchor (the
+#: checkpoints from the joint Gaussian start (docs/RESULTS.md, rounds 6-7; scripts/choose_map.py).
+#: Both: Adam steps of 0.1 cm on the local objective, a bone prior, and the joint anchor (the
 #: start's own density of all hidden entries at once) at weight 3 for gaps at a take's edge and
-#: 10 for gaps observed on both sides (weights from {3, 10, 30}; on validation never worse than
-#: the start in any setting checked); every step is run (``tol`` 0), as on validation: under the
-#: joint anchor the first Adam steps cost more than they gain, and the early stop took that
-#: for convergence.  SMG / STMG were not
-#: chosen: 0 steps, i.e. `map` returns its start.  Fields not named take `MapConfig`'s defaults.
+#: 10 for gaps observed on both sides (weights from {3, 10, 30}); every step is run (``tol`` 0),
+#: as on validation: under the joint anchor the first Adam steps cost more than they gain, and an
+#: early stop without ``min_steps`` took that for convergence.
+#: MG: 250 steps (round 6).  STMG: 100 steps (round 7; its right arm drifts back after 50 on the
+#: paper protocol, its left leg gains to 100).  On validation neither is worse than its start in
+#: any setting checked.  SMG was not chosen: 0 steps, i.e. `map` returns its start.  Fields not
+#: named take `MapConfig`'s defaults.
 MODEL_DEFAULTS: dict[str, dict] = {
     "mg": {"steps": 250, "objective": "local", "anchor": 3.0, "anchor_metric": "joint", "interior_anchor": 10.0,
            "bone": 10.0, "min_gap": 0, "tol": 0.0},
     "smg": {"steps": 0},
-    "stmg": {"steps": 0},
+    "stmg": {"steps": 100, "objective": "local", "anchor": 3.0, "anchor_metric": "joint", "interior_anchor": 10.0,
+             "bone": 10.0, "min_gap": 0, "tol": 0.0},
 }
 
 
