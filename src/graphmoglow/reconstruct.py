@@ -316,7 +316,7 @@ class ReconstructConfig:
         data: prepared folder whose training split fits a baseline start.
         map_bf16: ``map`` in bfloat16 autocast (1.27x faster on an AMX CPU, the same errors on validation).
         map_steps, map_lr, map_directions, map_objective, map_anchor, map_anchor_metric, map_interior_anchor, map_bone,
-            map_min_gap: `impute.MapConfig`
+            map_min_gap, map_tol, map_min_steps: `impute.MapConfig`
             fields; None = the model kind's setting chosen on validation (`impute.MODEL_DEFAULTS`).
         foot_lock: pin the feet in detected contacts afterwards (`footlock`; leg markers may move: the header says how far).
         bvh: also write the filled take (its first sequence) as BVH here.
@@ -344,6 +344,8 @@ class ReconstructConfig:
     map_interior_anchor: float | None = None
     map_bone: float | None = None
     map_min_gap: int | None = None
+    map_tol: float | None = None
+    map_min_steps: int | None = None
     map_bf16: bool = False
     foot_lock: bool = False
     bvh: str | None = None
@@ -387,7 +389,8 @@ def reconstruct_file(cfg: ReconstructConfig) -> Path:
     map_cfg = default_config(model, steps=cfg.map_steps, lr=cfg.map_lr, directions=cfg.map_directions,
                              objective=cfg.map_objective, anchor=cfg.map_anchor, anchor_metric=cfg.map_anchor_metric,
                              interior_anchor=cfg.map_interior_anchor,
-                             bone=cfg.map_bone, min_gap=cfg.map_min_gap, bf16=cfg.map_bf16, progress=True)
+                             bone=cfg.map_bone, min_gap=cfg.map_min_gap, tol=cfg.map_tol, min_steps=cfg.map_min_steps,
+                             bf16=cfg.map_bf16, progress=True)
     start = precision = None
     if cfg.procedure == "map":
         if cfg.map_start != "fill":
@@ -476,6 +479,11 @@ def add_reconstruct_arguments(p: argparse.ArgumentParser) -> None:
                    help="map: bfloat16 autocast (faster on CPUs with AMX/AVX-512 BF16)")
     p.add_argument("--map-min-gap", type=int, default=d.map_min_gap,
                    help="map: hidden runs shorter than this many frames keep their start")
+    p.add_argument("--map-tol", type=float, default=d.map_tol,
+                   help="map: stop when no take gained more than this (nats per hidden entry) over 10 iterations; "
+                        "0 = every step (the chosen settings' value)")
+    p.add_argument("--map-min-steps", type=int, default=d.map_min_steps,
+                   help="map: the early stop is not checked before this many iterations")
     p.epilog = ("map settings left out take the values chosen on validation for the checkpoint (shipped models "
                 "carry theirs, models/README.md), else for its model kind: "
                 + "; ".join(f"{k}: " + ", ".join(f"{a}={b}" for a, b in v.items()) for k, v in MODEL_DEFAULTS.items()))
