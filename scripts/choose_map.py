@@ -68,7 +68,7 @@ def render(metas: list[dict]) -> str:
     for r in rows:
         errs = {int(b): e for b, e in r["error_cm_by_steps"].items()}
         last = errs[max(errs)] if errs else None
-        out.append(f"| {r['setting']}, {r['kind']} | {r['start_cm']:.3f} | {r['lr']} | {r.get('objective', 'joint')} | "
+        out.append(f"| {r['setting']}, {r['kind']} | {r['start_cm']:.3f} | {r['lr']} | {r.get('objective', 'joint')}{'' if r.get('interior_objective') is None else ', ' + r['interior_objective'] + ' inside'} | "
                    f"{anchor_text(r)} | {r['bone']} | " + " | ".join(f"{errs[b]:.3f}" if b in errs else "" for b in budgets)
                    + " | " + ("" if last is None else f"{last / r['start_cm']:.2f}") + " |")
     return "\n".join(out)
@@ -124,6 +124,8 @@ def main() -> int:
     ap.add_argument("--lr", default="0.1,0.3", help="Adam step sizes (cm)")
     ap.add_argument("--directions", default="both")
     ap.add_argument("--objective", default="joint", help="joint and/or local, comma-separated")
+    ap.add_argument("--interior-objective", default="same",
+                    help="objectives inside gaps observed on both sides, comma-separated; same = --objective's")
     ap.add_argument("--anchor", default="0", help="weights of |X - start|^2 (nats/cm^2), comma-separated")
     ap.add_argument("--anchor-metric", default="euclidean",
                     help="euclidean, gaussian (the start's per-frame precision) and/or joint (a joint_gaussian "
@@ -163,13 +165,16 @@ def main() -> int:
             for metric in args.anchor_metric.split(","):  # the same fill each time; its precision per metric
                 start, precision[metric] = fill_start(start_filler, clips, hidden, metric)
             base = hidden_marker_error(start, clips, hidden)["mean_cm"]
-            grid = [(float(lr), dirs, ob, float(an), None if ia == "same" else float(ia), metric, float(bo))
+            grid = [(float(lr), dirs, ob, None if io == "same" else io, float(an), None if ia == "same" else float(ia),
+                     metric, float(bo))
                     for lr in args.lr.split(",") for dirs in args.directions.split(",")
-                    for ob in args.objective.split(",") for an in args.anchor.split(",")
+                    for ob in args.objective.split(",") for io in args.interior_objective.split(",")
+                    for an in args.anchor.split(",")
                     for ia in args.interior_anchor.split(",") for metric in args.anchor_metric.split(",")
                     for bo in args.bone.split(",")]
-            for lr, directions, objective, anchor, inner, metric, bone in grid:
-                cfg = MapConfig(steps=max(budgets), lr=lr, directions=directions, objective=objective, anchor=anchor,
+            for lr, directions, objective, inner_objective, anchor, inner, metric, bone in grid:
+                cfg = MapConfig(steps=max(budgets), lr=lr, directions=directions, objective=objective,
+                                interior_objective=inner_objective, anchor=anchor,
                                 anchor_metric=metric, interior_anchor=inner, bone=bone,
                                 min_gap=args.min_gap, tol=-1.0, bf16=args.bf16)
                 t0 = time.perf_counter()
@@ -178,14 +183,15 @@ def main() -> int:
                 wall = time.perf_counter() - t0
                 errs = {b: hidden_marker_error(rep.snapshots[b - 1], clips, hidden)["mean_cm"] for b in budgets}
                 row = {"kind": kind, "setting": spec, "start": args.start, "start_cm": base, "lr": lr,
-                       "directions": directions, "objective": objective, "anchor": anchor,
+                       "directions": directions, "objective": objective, "interior_objective": inner_objective,
+                       "anchor": anchor,
                        "anchor_metric": metric, "interior_anchor": inner, "bone": bone, "min_gap": args.min_gap,
                        "error_cm_by_steps": errs, "wall_s": wall, "n_windows": n,
                        "objective_gain_nats": float(np.mean(rep.final_objective - rep.start_objective)),
                        "objective_trace": [np.round(tr, 6).tolist() for tr in rep.traces]}
                 rows.append(row)
                 save(rows)  # after every row: a stopped run keeps what it measured
-                print(f"{kind:7s} {spec:20s} start {base:.3f} | lr {lr:<4} {directions:7s} {objective:5s} a {anchor:<5g}{metric[0]}{'' if inner is None else f' i {inner:g}'} b {bone:<5g} | "
+                print(f"{kind:7s} {spec:20s} start {base:.3f} | lr {lr:<4} {directions:7s} {objective:5s}{'' if inner_objective is None else '/' + inner_objective} a {anchor:<5g}{metric[0]}{'' if inner is None else f' i {inner:g}'} b {bone:<5g} | "
                       + " ".join(f"{b}:{e:.3f}" for b, e in errs.items()) + f" | {wall:.0f} s", flush=True)
     save(rows)
     return 0

@@ -263,3 +263,22 @@ def test_min_steps_holds_the_early_stop_and_the_trace_is_what_it_reads():
     np.testing.assert_allclose(trace[-1], held.final_objective.sum() / n_hidden, rtol=1e-5)
     with pytest.raises(GraphMoGlowError, match="min_steps"):
         MapConfig(min_steps=-1).validate()
+
+
+def test_interior_objective_scores_conditioning_only_inside_gaps():
+    model, data = tiny_model("mg")
+    clips, hidden, start = _take(model, data)  # frames 0-3 hidden: an edge gap
+    inner = np.zeros_like(hidden)
+    inner[:, 9:13, 5] = True  # an interior gap alone
+    run = lambda h, **kw: map_impute(model, clips, h, start, MapConfig(steps=6, lr=0.3, **kw))[0]  # noqa: E731
+    # None = the objective; "joint" inside and "local" at the edges is each where it applies
+    assert np.array_equal(run(hidden, objective="local", interior_objective=None), run(hidden, objective="local"))
+    np.testing.assert_allclose(run(inner, objective="local", interior_objective="joint"),
+                               run(inner, objective="joint"), rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(run(hidden, objective="local", interior_objective="joint"),
+                               run(hidden, objective="local"), rtol=1e-6, atol=1e-6)
+    both = hidden | inner  # mixed: neither pure objective
+    mixed = run(both, objective="local", interior_objective="joint")
+    assert not np.allclose(mixed, run(both, objective="local")) and not np.allclose(mixed, run(both, objective="joint"))
+    with pytest.raises(GraphMoGlowError, match="interior objective"):
+        MapConfig(interior_objective="global").validate()

@@ -31,7 +31,9 @@ ascent on it through the flow, every observed entry and every control fixed:
   its past and the reverse model given its future -- and never by how it conditions later
   frames (the pathway through which likelihood ascent can make a future "easier" with an
   implausible past: on the paper protocol, joint forward-only ascent took the right arm from
-  1.54 to 7.7 cm off in 150 steps on validation);
+  1.54 to 7.7 cm off in 150 steps on validation); ``interior_objective`` sets it apart for the
+  entries of interior gaps, whose conditioning of the observed frames after them may be scored
+  ("joint") while a take's edges stay "local";
 * ``min_gap``: interior gaps shorter than this keep their start (the likelihood only refines
   edges and longer gaps).
 
@@ -111,6 +113,9 @@ class MapConfig:
             is a frame and where it conditions later frames) or "local" (the conditioning is
             held fixed at each iterate, so a hidden entry is scored only as a frame: by the
             forward model given its past and, with "both", the reverse model given its future).
+        interior_objective: the objective for entries of interior gaps (observed on both sides);
+            None = `objective`.  With "joint" inside and "local" at the edges, a hidden entry
+            inside a gap is also scored by how it conditions the observed frames after it.
         anchor: weight (nats per cm^2) of |X - start|^2 ("euclidean"), or of the start's own
             negative log-density 1/2 (X - start)^T Lambda (X - start) ("gaussian").
         anchor_metric: "euclidean", "gaussian" or "joint" (the last two need `map_impute`'s
@@ -138,6 +143,7 @@ class MapConfig:
     lr: float = 0.1
     directions: str = "both"
     objective: str = "joint"
+    interior_objective: str | None = None
     anchor: float = 0.0
     anchor_metric: str = "euclidean"
     interior_anchor: float | None = None
@@ -158,8 +164,9 @@ class MapConfig:
     def validate(self) -> None:
         if self.directions not in DIRECTIONS:
             raise GraphMoGlowError(f"map directions must be one of {', '.join(DIRECTIONS)}, got {self.directions!r}")
-        if self.objective not in OBJECTIVES:
-            raise GraphMoGlowError(f"map objective must be one of {', '.join(OBJECTIVES)}, got {self.objective!r}")
+        for name, value in (("objective", self.objective), ("interior objective", self.interior_objective)):
+            if value not in OBJECTIVES and not (name != "objective" and value is None):
+                raise GraphMoGlowError(f"map {name} must be one of {', '.join(OBJECTIVES)}, got {value!r}")
         if self.anchor_metric not in ANCHOR_METRICS:
             raise GraphMoGlowError(f"map anchor metric must be one of {', '.join(ANCHOR_METRICS)}, "
                                    f"got {self.anchor_metric!r}")
@@ -291,7 +298,8 @@ def map_impute(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndar
             else:
                 prec = (start_precision.group[sl], start_precision.blocks)
             filled, obj0, obj1, iters, snaps, trace = _optimise(model, clips[sl], hidden[sl], start[sl], starts[sl],
-                                                         length, (child, parent), cfg, record, prec, weight[sl])
+                                                         length, (child, parent), cfg, record, prec, weight[sl],
+                                                         interior[sl])
             _merge(out, sl, hidden, filled, m)
             for k, poses in snaps.items():
                 if k not in report.snapshots:
@@ -337,7 +345,7 @@ def _merge(out: np.ndarray, sl: slice, hidden: np.ndarray, poses: np.ndarray, m:
 
 def _optimise(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndarray, starts: np.ndarray,
               length: int, bones: tuple[np.ndarray, np.ndarray], cfg: MapConfig, record: tuple[int, ...],
-              precision: Any, weight: np.ndarray):
+              precision: Any, weight: np.ndarray, interior: np.ndarray):
     """One batch: returns the (B, T, M, 3) poses (filled where hidden), the start and final
     objectives per take, the iterations run, the recorded snapshots and the trace of the best
     objective (nats per hidden entry)."""
@@ -390,15 +398,34 @@ def _optimise(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndarr
         used, index = np.unique(group[rows, frames], return_inverse=True)
         lam = torch.as_tensor(blocks[used], device=dev, dtype=dt)[torch.as_tensor(index.reshape(b, length), device=dev)]
 
+    # Which hidden entries are scored also as conditioning (the "joint" objective): per entry,
+    # by its gap's kind; the conditioning of the others is held fixed (detached) per iterate.
+    inner_objective = cfg.interior_objective or cfg.objective
+    crop_interior = interior[rows, frames] & crop_hidden
+    through = np.where(crop_interior, inner_objective == "joint", cfg.objective == "joint") & crop_hidden
+    if not through.any():
+        keep = "none"
+    elif through.sum() == crop_hidden.sum():
+        keep = "all"
+    else:
+        keep = torch.as_tensor(np.concatenate([np.repeat(through, 3, axis=-1), np.zeros((b, length, d - 3 * m), bool)],
+                                              axis=-1), device=dev)
+
+    def conditioning(x: torch.Tensor, kept: Any) -> torch.Tensor | None:
+        """`history_from` for `model.log_prob`: None = x itself (every gradient kept)."""
+        if isinstance(kept, str):
+            return None if kept == "all" else x.detach()
+        return torch.where(kept, x, x.detach())
+
     def objective(p: torch.Tensor) -> torch.Tensor:
         pose = torch.where(mask, p, obs)
         flat = pose.reshape(b, length, 3 * m)
         fwd = torch.cat([flat, control], dim=-1)
-        past = fwd.detach() if cfg.objective == "local" else None
-        total = model.log_prob(fwd, history_from=past).sum(dim=1)
+        total = model.log_prob(fwd, history_from=conditioning(fwd, keep)).sum(dim=1)
         if rev_control is not None:
             rev = torch.cat([flat.flip(1), rev_control], dim=-1)
-            total = total + model.log_prob(rev, history_from=None if past is None else rev.detach()).sum(dim=1)
+            total = total + model.log_prob(rev, history_from=conditioning(rev, keep if isinstance(keep, str)
+                                                                           else keep.flip(1))).sum(dim=1)
         if anchored and joint is not None:  # 1/2 (W^1/2 d)^T Q (W^1/2 d) over each take's hidden entries
             q, take_of, entries = joint
             step = ((p - x0) * root_w).expand(b, length, m, 3)[entries].to(torch.float64)

@@ -315,7 +315,7 @@ class ReconstructConfig:
             the per-model settings were chosen from.
         data: prepared folder whose training split fits a baseline start.
         map_bf16: ``map`` in bfloat16 autocast (1.27x faster on an AMX CPU, the same errors on validation).
-        map_steps, map_lr, map_directions, map_objective, map_anchor, map_anchor_metric, map_interior_anchor, map_bone,
+        map_steps, map_lr, map_directions, map_objective, map_interior_objective, map_anchor, map_anchor_metric, map_interior_anchor, map_bone,
             map_min_gap, map_tol, map_min_steps: `impute.MapConfig`
             fields; None = the model kind's setting chosen on validation (`impute.MODEL_DEFAULTS`).
         foot_lock: pin the feet in detected contacts afterwards (`footlock`; leg markers may move: the header says how far).
@@ -339,6 +339,7 @@ class ReconstructConfig:
     map_lr: float | None = None
     map_directions: str | None = None
     map_objective: str | None = None
+    map_interior_objective: str | None = None
     map_anchor: float | None = None
     map_anchor_metric: str | None = None
     map_interior_anchor: float | None = None
@@ -387,7 +388,8 @@ def reconstruct_file(cfg: ReconstructConfig) -> Path:
         raise GraphMoGlowError(f"{cfg.input}: nothing is missing; give --mask or --missing-from-input")
     t0 = time.perf_counter()
     map_cfg = default_config(model, steps=cfg.map_steps, lr=cfg.map_lr, directions=cfg.map_directions,
-                             objective=cfg.map_objective, anchor=cfg.map_anchor, anchor_metric=cfg.map_anchor_metric,
+                             objective=cfg.map_objective, interior_objective=cfg.map_interior_objective,
+                             anchor=cfg.map_anchor, anchor_metric=cfg.map_anchor_metric,
                              interior_anchor=cfg.map_interior_anchor,
                              bone=cfg.map_bone, min_gap=cfg.map_min_gap, tol=cfg.map_tol, min_steps=cfg.map_min_steps,
                              bf16=cfg.map_bf16, progress=True)
@@ -467,6 +469,8 @@ def add_reconstruct_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--map-objective", choices=OBJECTIVES, default=d.map_objective,
                    help="map: joint = the take's exact log-likelihood; local = each hidden entry scored only "
                         "as a frame (the conditioning held fixed per iterate)")
+    p.add_argument("--map-interior-objective", choices=OBJECTIVES, default=d.map_interior_objective,
+                   help="map: the objective inside gaps observed on both sides (default: the chosen setting's)")
     for name, what in (("anchor", "|X - start|^2"), ("bone", "squared bone-length deviations")):
         p.add_argument(f"--map-{name}", type=float, default=getattr(d, f"map_{name}"), help=f"map: weight of {what} (nats/cm^2)")
     p.add_argument("--map-anchor-metric", choices=ANCHOR_METRICS, default=d.map_anchor_metric,
