@@ -71,13 +71,15 @@ ANCHOR_METRICS = ("euclidean", "gaussian", "joint")
 #: 10 for gaps observed on both sides (weights from {3, 10, 30}); every step is run (``tol`` 0),
 #: as on validation: under the joint anchor the first Adam steps cost more than they gain, and an
 #: early stop without ``min_steps`` took that for convergence.
-#: MG: 250 steps (round 6).  STMG: 100 steps (round 7; its right arm drifts back after 50 on the
-#: paper protocol, its left leg gains to 100).  On validation neither is worse than its start in
+#: MG: 250 steps (round 6), and inside gaps the joint objective (round 7: inside gaps, scoring
+#: how a hidden entry conditions the observed frames after it gained 0-5 % over local on
+#: validation; at a take's edge it lost 3 %).  STMG: 100 steps (round 7; its right arm drifts
+#: back after 50 on the paper protocol, its left leg gains to 100).  On validation neither is worse than its start in
 #: any setting checked.  SMG was not chosen: 0 steps, i.e. `map` returns its start.  Fields not
 #: named take `MapConfig`'s defaults.
 MODEL_DEFAULTS: dict[str, dict] = {
-    "mg": {"steps": 250, "objective": "local", "anchor": 3.0, "anchor_metric": "joint", "interior_anchor": 10.0,
-           "bone": 10.0, "min_gap": 0, "tol": 0.0},
+    "mg": {"steps": 250, "objective": "local", "interior_objective": "joint", "anchor": 3.0, "anchor_metric": "joint",
+           "interior_anchor": 10.0, "bone": 10.0, "min_gap": 0, "tol": 0.0},
     "smg": {"steps": 0},
     "stmg": {"steps": 100, "objective": "local", "anchor": 3.0, "anchor_metric": "joint", "interior_anchor": 10.0,
              "bone": 10.0, "min_gap": 0, "tol": 0.0},
