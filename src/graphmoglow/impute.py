@@ -66,17 +66,17 @@ ANCHOR_METRICS = ("euclidean", "gaussian", "joint")
 
 #: Per-model settings, chosen on the Bandai validation split for the 30-minute ``cpu``-preset
 #: checkpoints from the joint Gaussian start (docs/RESULTS.md, rounds 6-7; scripts/choose_map.py).
-#: Both: Adam steps of 0.1 cm on the local objective, a bone prior, and the joint anchor (the
-#: start's own density of all hidden entries at once) at weight 3 for gaps at a take's edge and
-#: 10 for gaps observed on both sides (weights from {3, 10, 30}); every step is run (``tol`` 0),
-#: as on validation: under the joint anchor the first Adam steps cost more than they gain, and an
-#: early stop without ``min_steps`` took that for convergence.
-#: MG: 250 steps (round 6), and inside gaps the joint objective (round 7: inside gaps, scoring
-#: how a hidden entry conditions the observed frames after it gained 0-5 % over local on
-#: validation; at a take's edge it lost 3 %).  STMG: 100 steps (round 7; its right arm drifts
-#: back after 50 on the paper protocol, its left leg gains to 100).  On validation neither is worse than its start in
-#: any setting checked.  SMG was not chosen: 0 steps, i.e. `map` returns its start.  Fields not
-#: named take `MapConfig`'s defaults.
+#: Both: Adam steps of 0.1 cm, a bone prior, and the joint anchor (the start's own density of all
+#: hidden entries at once) at weight 3 for gaps at a take's edge and 10 for gaps observed on both
+#: sides (weights from {3, 10, 30}); the local objective at a take's edges; every step is run
+#: (``tol`` 0), as on validation: under the joint anchor the first Adam steps cost more than they
+#: gain, and an early stop without ``min_steps`` took that for convergence.
+#: MG: 250 steps (round 6), and the joint objective inside gaps (round 7: scoring how a hidden
+#: entry conditions the observed frames after it gained 0-5 % there; at a take's edge it lost 3 %).
+#: STMG: 100 steps, local everywhere (round 7; its right arm drifts back after 50 on the paper
+#: protocol, its left leg gains until 100).  On validation neither is worse than its start in any
+#: setting checked.  SMG was not chosen: 0 steps, i.e. `map` returns its start.  Fields not named
+#: take `MapConfig`'s defaults.
 MODEL_DEFAULTS: dict[str, dict] = {
     "mg": {"steps": 250, "objective": "local", "interior_objective": "joint", "anchor": 3.0, "anchor_metric": "joint",
            "interior_anchor": 10.0, "bone": 10.0, "min_gap": 0, "tol": 0.0},
@@ -299,9 +299,9 @@ def map_impute(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndar
                 prec = start_precision.matrices[sl]
             else:
                 prec = (start_precision.group[sl], start_precision.blocks)
-            filled, obj0, obj1, iters, snaps, trace = _optimise(model, clips[sl], hidden[sl], start[sl], starts[sl],
-                                                         length, (child, parent), cfg, record, prec, weight[sl],
-                                                         interior[sl])
+            filled, obj0, obj1, iters, snaps, trace = _optimise(
+                model, clips[sl], hidden[sl], start[sl], starts[sl], length, (child, parent), cfg, record, prec,
+                weight[sl], interior[sl])
             _merge(out, sl, hidden, filled, m)
             for k, poses in snaps.items():
                 if k not in report.snapshots:
