@@ -1,4 +1,4 @@
-"""`map` gap filling speed: seconds per setting for a split's windows, per torch thread count.
+"""`map` gap filling speed: seconds per setting for a split's windows, per torch thread count and workers.
 
     python benchmarks/bench_map.py --data prepared/bandai_v2 --checkpoint out/cpu/mg/best.pt \
         --kinds paper,gap0.25,gap1 --threads 1,2 --steps 30
@@ -6,7 +6,8 @@
 For each setting (gap kind x marker set, as `scripts/gap_table.py` builds them; seed 2): the
 joint Gaussian start (`impute.DEFAULT_START`, fitted once on the training split), then
 `impute.map_impute` with the checkpoint's validated settings (`impute.default_config`), but
-1 and `--steps` iterations and no early stop, once per thread count; their difference is the
+1 and `--steps` iterations and no early stop, once per thread count (one batch at a time) and per
+`MapConfig.workers` (batches side by side, one thread each); their difference is the
 cost of an iteration alone.  It is constant for a setting (the crop length and batch are fixed),
 so the default's full run costs fill + setup + iterations x seconds per iteration -- printed as
 ``full_s`` beside the measured figures (an early stop only shortens it).
@@ -44,7 +45,9 @@ def main() -> None:
     p.add_argument("--split", default="test", choices=["train", "val", "test"])
     p.add_argument("--kinds", default="paper,gap0.25,gap1")
     p.add_argument("--settings", default="right_arm")
-    p.add_argument("--threads", default="1,2", help="torch thread counts, comma-separated")
+    p.add_argument("--threads", default="1,2", help="torch thread counts, comma-separated (one batch at a time)")
+    p.add_argument("--workers", default="2", help="MapConfig.workers values > 1, comma-separated (batches side "
+                                                  "by side, one thread each)")
     p.add_argument("--steps", type=int, default=21, help="iterations timed per setting and thread count (>= 2)")
     p.add_argument("--seed", type=int, default=2)
     args = p.parse_args()
@@ -65,24 +68,26 @@ def main() -> None:
         for spec in args.settings.split(","):
             hidden = masks_for(kind, spec, n, t_len, data.skeleton.n_joints, model.history, data.skeleton,
                                data.fps, args.seed)
-            for threads in (int(k) for k in args.threads.split(",")):
+            modes = [(int(k), 1) for k in args.threads.split(",")] + [
+                (1, int(w)) for w in args.workers.split(",") if w and int(w) > 1]
+            for threads, workers in modes:
                 torch.set_num_threads(threads)
                 t0 = time.perf_counter()
                 start, precision = fill_start(filler, clips, hidden, default.anchor_metric)
                 fill_s = time.perf_counter() - t0
                 walls = []
                 for steps in (1, args.steps):  # the difference: the iterations alone, without the setup
-                    cfg = default_config(model, steps=steps, tol=0.0, bf16=True)
+                    cfg = default_config(model, steps=steps, tol=0.0, bf16=True, workers=workers)
                     t0 = time.perf_counter()
                     map_impute(model, clips, hidden, start, cfg, start_precision=precision)
                     walls.append(time.perf_counter() - t0)
                 per_it = (walls[1] - walls[0]) / (args.steps - 1)
                 setup = walls[0] - per_it
-                row = {"kind": kind, "setting": spec, "threads": threads, "windows": n, "fill_s": round(fill_s, 2),
+                row = {"kind": kind, "setting": spec, "threads": threads, "workers": workers, "windows": n, "fill_s": round(fill_s, 2),
                        "setup_s": round(setup, 2), "s_per_iteration": round(per_it, 4),
                        "default_steps": default.steps, "full_s": round(fill_s + setup + per_it * default.steps, 1)}
                 rows.append(row)
-                print(f"{kind:8s} {spec:12s} threads {threads}: fill {fill_s:6.1f} s, setup {setup:5.1f} s, "
+                print(f"{kind:8s} {spec:12s} threads {threads} workers {workers}: fill {fill_s:6.1f} s, setup {setup:5.1f} s, "
                       f"{per_it:6.3f} s/iteration, {default.steps} iterations -> {row['full_s']:6.1f} s", flush=True)
     print(json.dumps({"benchmark": "map", "checkpoint": args.checkpoint, "split": args.split, "fit_s": round(fit_s, 1),
                       "cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(), "rows": rows}))

@@ -282,3 +282,19 @@ def test_interior_objective_scores_conditioning_only_inside_gaps():
     assert not np.allclose(mixed, run(both, objective="local")) and not np.allclose(mixed, run(both, objective="joint"))
     with pytest.raises(GraphMoGlowError, match="interior objective"):
         MapConfig(interior_objective="global").validate()
+
+
+def test_workers_run_batches_side_by_side_with_the_same_result():
+    model, data = tiny_model("mg")
+    clips, hidden, start = _take(model, data)
+    clips, hidden, start = (np.concatenate([a] * 3) for a in (clips, hidden, start))  # more takes than one batch
+    n = len(clips)
+    threads = torch.get_num_threads()
+    one, rep1 = map_impute(model, clips, hidden, start, MapConfig(steps=4, lr=0.3, batch_size=-(-n // 2)))
+    two, rep2 = map_impute(model, clips, hidden, start, MapConfig(steps=4, lr=0.3, workers=2))
+    np.testing.assert_allclose(two, one, rtol=1e-6, atol=1e-6)  # the same two batches, one thread each
+    assert len(rep2.iterations) == 2 and np.array_equal(split(two)[1], split(clips)[1])
+    np.testing.assert_allclose(rep2.final_objective, rep1.final_objective, rtol=1e-6)
+    assert torch.get_num_threads() == threads  # restored
+    with pytest.raises(GraphMoGlowError, match="workers"):
+        MapConfig(workers=0).validate()

@@ -262,5 +262,6 @@ def test_reconstruct_command_map_from_a_baseline_with_foot_lock_and_bvh(tmp_path
     assert np.isfinite(seq.clips).all() and np.array_equal(seq.clips[..., 63:], data[:2, :, 63:])
     assert read_bvh(bvh).n_frames == data.shape[1]
     assert main(joint + ["--data", str(tmp_path / "prep"), "--map-tol", "1e-3", "--map-min-steps", "2",
-                         "--out", str(out)]) == 0
-    assert {k: load_sequence(out).header["map"][k] for k in ("tol", "min_steps")} == {"tol": 1e-3, "min_steps": 2}
+                         "--map-workers", "2", "--out", str(out)]) == 0
+    assert ({k: load_sequence(out).header["map"][k] for k in ("tol", "min_steps", "workers")}
+            == {"tol": 1e-3, "min_steps": 2, "workers": 2})

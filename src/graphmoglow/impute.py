@@ -137,6 +137,9 @@ class MapConfig:
             gaussian and joint anchors the first Adam steps lower the objective, which an
             early stop would take for convergence).
         batch_size: takes optimised together.
+        workers: batches optimised side by side, one thread each (the takes split evenly over
+            them, at most `batch_size` a batch); on a 2-core CPU 2 beats one batch on 2 threads,
+            whose kernels are too small to share (benchmarks/bench_map.py).
         bf16: bfloat16 autocast in the model's LSTMs / graph convolutions.
         progress: a tqdm bar over batches.
     """
@@ -155,6 +158,7 @@ class MapConfig:
     patience: int = 10
     min_steps: int = 0
     batch_size: int = 64
+    workers: int = 1
     bf16: bool = False
     progress: bool = False
 
@@ -172,8 +176,10 @@ class MapConfig:
         if self.anchor_metric not in ANCHOR_METRICS:
             raise GraphMoGlowError(f"map anchor metric must be one of {', '.join(ANCHOR_METRICS)}, "
                                    f"got {self.anchor_metric!r}")
-        if self.steps < 0 or self.lr <= 0 or self.batch_size < 1 or self.patience < 1 or self.min_steps < 0:
-            raise GraphMoGlowError("map needs steps >= 0, lr > 0, batch_size >= 1, patience >= 1, min_steps >= 0")
+        if (self.steps < 0 or self.lr <= 0 or self.batch_size < 1 or self.patience < 1 or self.min_steps < 0
+                or self.workers < 1):
+            raise GraphMoGlowError("map needs steps >= 0, lr > 0, batch_size >= 1, patience >= 1, min_steps >= 0, "
+                                   "workers >= 1")
         if self.anchor < 0 or self.bone < 0 or (self.interior_anchor or 0) < 0:
             raise GraphMoGlowError("map prior weights must be >= 0")
         if self.min_gap < 0:
@@ -278,11 +284,8 @@ def map_impute(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndar
         return out, report
     starts, length = _crops(hidden, h)
     child, parent = _bone_pairs(model.skeleton.parents)
-    batches = range(0, n, cfg.batch_size)
-    if cfg.progress:
-        from tqdm import tqdm
-
-        batches = tqdm(batches, desc="map", unit="batch")
+    size = cfg.batch_size if cfg.workers == 1 else max(1, min(cfg.batch_size, -(-n // cfg.workers)))
+    slices = [slice(b0, min(n, b0 + size)) for b0 in range(0, n, size)]
     was_training = model.training
     grads = [p.requires_grad for p in model.parameters()]
     model.eval()
@@ -290,18 +293,32 @@ def map_impute(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndar
         p.requires_grad_(False)
     bf16_before = model.bf16
     model.set_bf16(cfg.bf16)
+    threads, pool = torch.get_num_threads(), None
+
+    def run(sl: slice):
+        if start_precision is None:
+            prec = None
+        elif cfg.anchor_metric == "joint":
+            prec = start_precision.matrices[sl]
+        else:
+            prec = (start_precision.group[sl], start_precision.blocks)
+        return _optimise(model, clips[sl], hidden[sl], start[sl], starts[sl], length, (child, parent), cfg, record,
+                         prec, weight[sl], interior[sl])
+
     try:
-        for b0 in batches:
-            sl = slice(b0, min(n, b0 + cfg.batch_size))
-            if start_precision is None:
-                prec = None
-            elif cfg.anchor_metric == "joint":
-                prec = start_precision.matrices[sl]
-            else:
-                prec = (start_precision.group[sl], start_precision.blocks)
-            filled, obj0, obj1, iters, snaps, trace = _optimise(
-                model, clips[sl], hidden[sl], start[sl], starts[sl], length, (child, parent), cfg, record, prec,
-                weight[sl], interior[sl])
+        if cfg.workers == 1:
+            results = map(run, slices)
+        else:  # batches side by side, one thread each (torch releases the GIL inside its kernels)
+            from concurrent.futures import ThreadPoolExecutor
+
+            torch.set_num_threads(1)
+            pool = ThreadPoolExecutor(cfg.workers)
+            results = pool.map(run, slices)
+        if cfg.progress:
+            from tqdm import tqdm
+
+            results = tqdm(results, desc="map", unit="batch", total=len(slices))
+        for sl, (filled, obj0, obj1, iters, snaps, trace) in zip(slices, results):
             _merge(out, sl, hidden, filled, m)
             for k, poses in snaps.items():
                 if k not in report.snapshots:
@@ -311,6 +328,9 @@ def map_impute(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndar
             report.iterations.append(iters)
             report.traces.append(trace)
     finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
+        torch.set_num_threads(threads)
         for p, g in zip(model.parameters(), grads):
             p.requires_grad_(g)
         model.set_bf16(bf16_before)

@@ -316,7 +316,7 @@ class ReconstructConfig:
         data: prepared folder whose training split fits a baseline start.
         map_bf16: ``map`` in bfloat16 autocast (1.27x faster on an AMX CPU, the same errors on validation).
         map_steps, map_lr, map_directions, map_objective, map_interior_objective, map_anchor, map_anchor_metric, map_interior_anchor, map_bone,
-            map_min_gap, map_tol, map_min_steps: `impute.MapConfig`
+            map_min_gap, map_tol, map_min_steps, map_workers: `impute.MapConfig`
             fields; None = the model kind's setting chosen on validation (`impute.MODEL_DEFAULTS`).
         foot_lock: pin the feet in detected contacts afterwards (`footlock`; leg markers may move: the header says how far).
         bvh: also write the filled take (its first sequence) as BVH here.
@@ -347,6 +347,7 @@ class ReconstructConfig:
     map_min_gap: int | None = None
     map_tol: float | None = None
     map_min_steps: int | None = None
+    map_workers: int = 1
     map_bf16: bool = False
     foot_lock: bool = False
     bvh: str | None = None
@@ -392,6 +393,7 @@ def reconstruct_file(cfg: ReconstructConfig) -> Path:
                              anchor=cfg.map_anchor, anchor_metric=cfg.map_anchor_metric,
                              interior_anchor=cfg.map_interior_anchor,
                              bone=cfg.map_bone, min_gap=cfg.map_min_gap, tol=cfg.map_tol, min_steps=cfg.map_min_steps,
+                             workers=cfg.map_workers,
                              bf16=cfg.map_bf16, progress=True)
     start = precision = None
     if cfg.procedure == "map":
@@ -488,6 +490,9 @@ def add_reconstruct_arguments(p: argparse.ArgumentParser) -> None:
                         "0 = every step (the chosen settings' value)")
     p.add_argument("--map-min-steps", type=int, default=d.map_min_steps,
                    help="map: the early stop is not checked before this many iterations")
+    p.add_argument("--map-workers", type=int, default=d.map_workers,
+                   help="map: batches of takes optimised side by side, one thread each (2 on a 2-core CPU: "
+                        "benchmarks/bench_map.py)")
     p.epilog = ("map settings left out take the values chosen on validation for the checkpoint (shipped models "
                 "carry theirs, models/README.md), else for its model kind: "
                 + "; ".join(f"{k}: " + ", ".join(f"{a}={b}" for a, b in v.items()) for k, v in MODEL_DEFAULTS.items()))
