@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from graphmoglow.atomic import save_json
 from graphmoglow.baselines import make_filler
 from graphmoglow.checkpoint import load_checkpoint
 from graphmoglow.data import load_prepared
@@ -50,11 +51,12 @@ def main() -> int:
         for spec in args.settings.split(","):
             hidden = masks_for(kind, spec, n, t_len, data.skeleton.n_joints, models[0].history, data.skeleton,
                                data.fps, args.seed)
-            fills, errs = [], {}
-            start = None
+            fills, errs, starts = [], {}, {}  # the start and its precision, once per anchor metric
             for ckpt, model in zip(args.checkpoint, models):
                 cfg = default_config(model, bf16=args.bf16)
-                start, precision = fill_start(filler, clips, hidden, cfg.anchor_metric)
+                if cfg.anchor_metric not in starts:
+                    starts[cfg.anchor_metric] = fill_start(filler, clips, hidden, cfg.anchor_metric)
+                start, precision = starts[cfg.anchor_metric]
                 t0 = time.perf_counter()
                 out, _ = map_impute(model, clips, hidden, start, cfg, start_precision=precision)
                 fills.append(out)
@@ -65,10 +67,7 @@ def main() -> int:
                    "mean_of_fills_cm": hidden_marker_error(np.mean(fills, axis=0), clips, hidden)["mean_cm"]}
             rows.append(row)
             print(json.dumps(row), flush=True)
-            Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-            Path(args.out).with_suffix(".tmp").write_text(json.dumps({"checkpoints": args.checkpoint, "rows": rows},
-                                                                     indent=1))
-            Path(args.out).with_suffix(".tmp").replace(args.out)
+            save_json(args.out, {"checkpoints": args.checkpoint, "rows": rows})
     return 0
 
 

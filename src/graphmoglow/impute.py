@@ -423,15 +423,15 @@ def _optimise(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndarr
     # Which hidden entries are scored also as conditioning (the "joint" objective): per entry,
     # by its gap's kind; the conditioning of the others is held fixed (detached) per iterate.
     inner_objective = cfg.interior_objective or cfg.objective
-    crop_interior = interior[rows, frames] & crop_hidden
-    through = np.where(crop_interior, inner_objective == "joint", cfg.objective == "joint") & crop_hidden
+    through = np.where(interior[rows, frames], inner_objective == "joint", cfg.objective == "joint") & crop_hidden
     if not through.any():
-        keep = "none"
+        keep = keep_rev = "none"
     elif through.sum() == crop_hidden.sum():
-        keep = "all"
+        keep = keep_rev = "all"
     else:
         keep = torch.as_tensor(np.concatenate([np.repeat(through, 3, axis=-1), np.zeros((b, length, d - 3 * m), bool)],
                                               axis=-1), device=dev)
+        keep_rev = keep.flip(1)  # the reversed take's entries
 
     def conditioning(x: torch.Tensor, kept: Any) -> torch.Tensor | None:
         """`history_from` for `model.log_prob`: None = x itself (every gradient kept)."""
@@ -446,8 +446,7 @@ def _optimise(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndarr
         total = model.log_prob(fwd, history_from=conditioning(fwd, keep)).sum(dim=1)
         if rev_control is not None:
             rev = torch.cat([flat.flip(1), rev_control], dim=-1)
-            total = total + model.log_prob(rev, history_from=conditioning(rev, keep if isinstance(keep, str)
-                                                                           else keep.flip(1))).sum(dim=1)
+            total = total + model.log_prob(rev, history_from=conditioning(rev, keep_rev)).sum(dim=1)
         if anchored and joint is not None:  # 1/2 (W^1/2 d)^T Q (W^1/2 d) over each take's hidden entries
             q, take_of, entries = joint
             step = ((p - x0) * root_w).expand(b, length, m, 3)[entries].to(torch.float64)
