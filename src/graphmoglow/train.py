@@ -2,10 +2,11 @@
 
 Where it sits: `config.resolve_config` gives the two configs, `data.load_prepared` the
 windows (sliced lazily from the split's full clips, so memory does not grow with the data
-set beyond the clips themselves), `models.build_model` the flow, and `checkpoint` writes
-RUN/last.pt and RUN/best.pt; RUN/log.csv (and TensorBoard events when the optional
-`tensorboard` package is installed) record the run.  `train` is four parts: setup (data,
-device, model, optimiser), resume-or-start, ActNorm's data-dependent init, the steps.
+set beyond the clips themselves), `models.build_model` the flow, `optim` the optimiser and
+its step, and `checkpoint` writes RUN/last.pt and RUN/best.pt; RUN/log.csv (and TensorBoard
+events when the optional `tensorboard` package is installed; `runlog`) record the run.
+`train` is four parts: setup (data, device, model, optimiser), resume-or-start, ActNorm's
+data-dependent init, the steps (`_train_one`, then the time budget and `_record`).
 
 Exact resumption.  Nothing in the data order depends on process history: the windows of
 step s come from a `DistributedSampler` permutation of epoch s // steps_per_epoch (seeded by
@@ -31,7 +32,6 @@ reports; bits per frame go with validation.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import os
@@ -46,13 +46,14 @@ import numpy as np
 import torch
 from torch import nn
 
-from .atomic import save_with
 from .checkpoint import read_checkpoint, saved_step, save_checkpoint, set_rng_state
 from .config import TRAINING_PRESETS, TrainConfig, resolve_config
 from .data import PreparedData, WindowBatches, WindowDataset, augment, load_prepared
 from .errors import GraphMoGlowError, InputFileError
 from .models import MODELS, ModelConfig, MotionFlow, build_model
+from .optim import broadcast_module, lr_factor, make_optimizer, train_step  # noqa: F401 (lr_factor: re-exported)
 from .precision import add_precision_arguments, describe_device, resolve_precision
+from .runlog import RunLog, trim_log
 
 #: steps timed before a time budget fixes the run's length (after BUDGET_WARMUP_STEPS untimed
 #: ones: the first steps build kernels and allocator pools and run slower); the length is
@@ -92,54 +93,7 @@ def data_summary(data: PreparedData, n_train: int, n_val: int, window: int = 0) 
             "version": data.meta.get("version"), "units": data.meta.get("units", "cm")}
 
 
-# -- optimisation -----------------------------------------------------------------------
-def lr_factor(step: int, cfg: TrainConfig) -> float:
-    """Multiplier of the base lr at (0-based) step `step` under ``cfg.schedule``."""
-    s = step + 1
-    if s <= cfg.warmup:
-        return s / cfg.warmup
-    floor = cfg.lr_floor / cfg.lr
-    if cfg.schedule == "cosine":
-        p = min(1.0, (s - cfg.warmup) / max(1, cfg.steps - cfg.warmup))
-        return floor + (1.0 - floor) * 0.5 * (1.0 + math.cos(math.pi * p))
-    return max(math.sqrt(cfg.warmup / s), floor)
-
-
-def make_optimizer(model: nn.Module, cfg: TrainConfig):
-    """Adam at ``cfg.lr`` and its LambdaLR schedule (`lr_factor`).  The schedule reads the
-    config through a one-element list, which a time budget updates once it has fixed the
-    run's length (a plain closure, so the scheduler's state_dict stays weights-only)."""
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    follows = [cfg]
-
-    def factor(step: int) -> float:
-        return lr_factor(step, follows[0])
-
-    factor.follows = follows  # type: ignore[attr-defined]
-    return opt, torch.optim.lr_scheduler.LambdaLR(opt, factor)
-
-
-def train_step(model: MotionFlow, module: nn.Module, opt: torch.optim.Optimizer, sched: Any,
-               batch: torch.Tensor, cfg: TrainConfig) -> float:
-    """One optimiser step on `batch` (raw cm windows).  `module` is the model or its DDP
-    wrapper (whose forward is `log_prob`).  Returns the loss (nats/dim) before the step;
-    raises on a non-finite loss *before* touching any parameter."""
-    model.train()
-    opt.zero_grad(set_to_none=True)
-    loss = -module(batch).mean() / model.pose_dim
-    value = float(loss.detach())
-    if not math.isfinite(value):
-        raise FloatingPointError(value)
-    loss.backward()
-    if cfg.clip_value > 0:
-        torch.nn.utils.clip_grad_value_(model.parameters(), cfg.clip_value)
-    if cfg.clip_norm > 0:
-        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.clip_norm)
-    opt.step()
-    sched.step()
-    return value
-
-
+# -- validation -------------------------------------------------------------------------
 @torch.no_grad()
 def evaluate_nll(model: MotionFlow, windows: np.ndarray, batch_size: int, device: torch.device) -> dict:
     """Validation NLL without dropout (eval mode, no gradients) over `windows`."""
@@ -150,70 +104,10 @@ def evaluate_nll(model: MotionFlow, windows: np.ndarray, batch_size: int, device
             "nll_bits_per_frame": r["bits_per_frame"]}
 
 
-def broadcast_module(model: nn.Module) -> None:
-    """Copy rank 0's parameters and buffers (ActNorm's init included) to every rank."""
-    import torch.distributed as dist
-
-    for t in list(model.parameters()) + list(model.buffers()):
-        dist.broadcast(t.data, src=0)
-
-
-# -- logging ----------------------------------------------------------------------------
+# -- messages ---------------------------------------------------------------------------
 def _say(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
 
-
-LOG_FIELDS = ["step", "lr", "train_nll", "val_nll", "val_bits_per_frame", "steps_per_s", "wall_s"]
-
-
-def _trim_log(path: Path, upto: int) -> None:
-    """Keep the CSV rows of steps <= `upto` (rows past the resumed checkpoint were lost)."""
-    if not path.exists():
-        return
-    with open(path, newline="") as f:
-        rows = [r for r in csv.DictReader(f) if r.get("step", "").isdigit() and int(r["step"]) <= upto]
-
-    def write(tmp: Path) -> None:
-        with open(tmp, "w", newline="") as f:
-            w = csv.DictWriter(f, LOG_FIELDS)
-            w.writeheader()
-            w.writerows(rows)
-
-    save_with(path, write)
-
-
-class RunLog:
-    """CSV (always) and TensorBoard (if installed) logs of rank 0."""
-
-    def __init__(self, run: Path, enabled: bool):
-        self.enabled = enabled
-        self.path = run / "log.csv"
-        self.tb = None
-        if not enabled:
-            return
-        if not self.path.exists():
-            with open(self.path, "w", newline="") as f:
-                csv.DictWriter(f, LOG_FIELDS).writeheader()
-        try:
-            from torch.utils.tensorboard import SummaryWriter  # needs the optional package
-
-            self.tb = SummaryWriter(str(run / "tb"))
-        except Exception:
-            self.tb = None
-
-    def row(self, **values: Any) -> None:
-        if not self.enabled:
-            return
-        with open(self.path, "a", newline="") as f:
-            csv.DictWriter(f, LOG_FIELDS).writerow({k: values.get(k, "") for k in LOG_FIELDS})
-        if self.tb is not None:
-            for k in ("lr", "train_nll", "val_nll", "val_bits_per_frame", "steps_per_s"):
-                if values.get(k) not in (None, ""):
-                    self.tb.add_scalar(k, float(values[k]), int(values["step"]))
-
-    def close(self) -> None:
-        if self.tb is not None:
-            self.tb.close()
 
 
 # -- the loop ---------------------------------------------------------------------------
@@ -329,7 +223,7 @@ def _resume_or_start(r: _Run, resume: bool) -> None:
         set_rng_state(ckpt["rng"])
         r.start, r.best_val, r.wall_prev = int(ckpt["step"]), float(ckpt["best_val_nll"]), float(ckpt.get("wall_s", 0.0))
         if r.is_main:
-            _trim_log(r.run / "log.csv", r.start)
+            trim_log(r.run / "log.csv", r.start)
     elif r.is_main and last.exists():
         raise GraphMoGlowError(f"{r.run} already holds a run (last.pt); use --resume or another --out")
 
@@ -355,6 +249,123 @@ def _init_actnorm(r: _Run, world: int, rank: int) -> None:
         r.module = DistributedDataParallel(r.model, device_ids=[r.dev.index] if r.dev.type == "cuda" else None)
 
 
+@dataclass
+class _Loop:
+    """The steps' bookkeeping, built by `_start_loop`: the log and the bar, the clocks of the
+    wall time, of the logged rate and of the time budget's probe, and the budget's refix."""
+
+    log: RunLog
+    bar: Any
+    summary: dict
+    budget_s: float
+    asked: int  # the steps asked for: a budget may shorten the run, never lengthen it
+    t0: float
+    t_probe: float
+    t_rate: float
+    s_rate: int
+    refix: int = -1  # the step at which a budget fixes the run's length again (-1: none yet)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+        self.log.close()
+
+
+def _start_loop(r: _Run, name: str, progress: bool) -> _Loop:
+    """The bookkeeping of steps from `r.start`: the log opened, a tqdm bar if `progress`
+    (rank 0), the clocks started."""
+    summary = data_summary(r.data, len(r.train_ds), len(r.val), r.cfg.window)
+    log = RunLog(r.run, r.is_main)
+    bar = None
+    if progress and r.is_main:
+        from tqdm import tqdm
+
+        bar = tqdm(total=r.cfg.steps, initial=r.start, desc=f"train {name}", dynamic_ncols=True)
+    t0 = time.perf_counter()
+    return _Loop(log, bar, summary, 60.0 * r.cfg.time_budget_min, r.cfg.steps, t0, t0, t0, r.start)
+
+
+def _train_one(r: _Run, batches: WindowBatches, final_batches: WindowBatches | None, step: int, world: int,
+               refix: int) -> tuple[float, float]:
+    """The optimiser step at (0-based) `step` on its augmented batch; returns the loss (of the
+    global batch under DDP) and the lr it ran at.  A non-finite loss stops the run with a
+    one-line error naming the last good checkpoint."""
+    # the final phase starts from a step fixed by the run's length (set once the budget
+    # has fixed it, before the phase begins), so a resumed run switches at the same step
+    if final_batches is not None and step >= max(final_phase_start(r.cfg), refix):
+        ds, idx = r.final_ds, final_batches.indices(step)
+    else:
+        ds, idx = r.train_ds, batches.indices(step)
+    x = torch.from_numpy(augment(ds, idx, step, r.cfg, r.data.skeleton)).to(r.dev)
+    lr = r.opt.param_groups[0]["lr"]
+    try:
+        loss = train_step(r.model, r.module, r.opt, r.sched, x, r.cfg)
+    except FloatingPointError as e:
+        last = r.run / "last.pt"
+        saved = saved_step(last)
+        good = f"{last} (step {saved}), intact" if saved is not None else "none written yet"
+        raise GraphMoGlowError(
+            f"loss is {e.args[0]} at step {step + 1}; stopped. Last good checkpoint: {good}") from None
+    if r.distributed:  # log the global batch's loss, not rank 0's share of it
+        loss = _global_mean(loss, world, r.dev)
+    return loss, lr
+
+
+def _time_budget(r: _Run, loop: _Loop, done: int, now: float, wall: float, resume: bool, name: str) -> None:
+    """After step `done`: the probe's step time (printed once by rank 0) and, under a time
+    budget with a schedule sized to the run, the run's length fixed from the speed so far."""
+    if done == r.start + BUDGET_WARMUP_STEPS:
+        loop.t_probe = now
+    probe_end = r.start + BUDGET_WARMUP_STEPS + BUDGET_PROBE_STEPS
+    if done == probe_end and r.is_main:
+        per = (now - loop.t_probe) / BUDGET_PROBE_STEPS
+        _say(f"train {name}: {per:.3f} s/step measured over steps {done - BUDGET_PROBE_STEPS + 1}-"
+             f"{done} ({60.0 / per:.0f} steps/min, {r.cfg.precision})")
+    if loop.budget_s > 0 and r.cfg.schedule != "noam" and not resume and done in (probe_end, loop.refix):
+        # A schedule sized to the run needs its length; Noam's does not, so a Noam run
+        # simply trains until the budget (or `steps`) runs out.  The first estimate
+        # adds 5 % for the validation and checkpoints its probe did not see; the
+        # second, at a quarter of the run, has seen them.
+        per_step = (now - loop.t_probe) / (done - r.start - BUDGET_WARMUP_STEPS)
+        if done == probe_end:
+            per_step *= 1.05
+        _set_steps(r, max(done, min(loop.asked, int((loop.budget_s - wall) / per_step) + done)))
+        if done == probe_end:
+            loop.refix = max(done + 1, r.cfg.steps // 4)
+        if loop.bar is not None:
+            loop.bar.total = r.cfg.steps
+
+
+def _record(r: _Run, loop: _Loop, done: int, now: float, wall: float, loss: float, lr: float) -> None:
+    """After step `done`: validation (every `eval_every` steps and at the end; best.pt on a
+    new best), the log row, last.pt (every `ckpt_every` steps and at the end), the bar.  A run
+    past its time budget ends here: its length becomes `done`."""
+    out_of_time = loop.budget_s > 0 and wall >= loop.budget_s
+    final = done == r.cfg.steps or out_of_time
+    rate = (done - loop.s_rate) / max(now - loop.t_rate, 1e-9)
+    row: dict[str, Any] = {}
+    if done % r.cfg.eval_every == 0 or final:
+        stats = evaluate_nll(r.model, r.val, r.cfg.batch_size, r.dev)
+        row.update(val_nll=f"{stats['nll_nats_per_dim']:.6f}",
+                   val_bits_per_frame=f"{stats['nll_bits_per_frame']:.3f}")
+        if stats["nll_nats_per_dim"] < r.best_val:
+            r.best_val = stats["nll_nats_per_dim"]
+            if r.is_main:
+                save_checkpoint(r.run / "best.pt", r.model, r.cfg, done, r.opt, r.sched, r.best_val, loop.summary,
+                                wall)
+    if row or done % r.cfg.log_every == 0:
+        loop.log.row(step=done, lr=f"{lr:.6g}", train_nll=f"{loss:.6f}", steps_per_s=f"{rate:.3f}",
+                     wall_s=f"{wall:.1f}", **row)
+        loop.t_rate, loop.s_rate = now, done
+    if out_of_time:
+        _set_steps(r, done)  # the checkpoint then says the run is complete
+    if r.is_main and (done % r.cfg.ckpt_every == 0 or final):
+        save_checkpoint(r.run / "last.pt", r.model, r.cfg, done, r.opt, r.sched, r.best_val, loop.summary, wall)
+    if loop.bar is not None:
+        loop.bar.update(1)
+        loop.bar.set_postfix(loss=f"{loss:.3f}", nll=row.get("val_nll", "-"), it_s=f"{rate:.2f}")
+
+
 def train(model_cfg: ModelConfig, train_cfg: TrainConfig, data_dir: str | Path, out: str | Path,
           resume: bool = False, device: str = "auto", progress: bool = True) -> dict:
     """Train (or resume) a run; returns a summary dict (step, best val NLL, wall s, paths,
@@ -372,95 +383,26 @@ def train(model_cfg: ModelConfig, train_cfg: TrainConfig, data_dir: str | Path, 
     _init_actnorm(r, world, rank)
     if r.is_main:
         r.run.mkdir(parents=True, exist_ok=True)
-    summary = data_summary(r.data, len(r.train_ds), len(r.val), r.cfg.window)
-    budget_s = 60.0 * r.cfg.time_budget_min
-    log = RunLog(r.run, r.is_main)
-    last = r.run / "last.pt"
-    bar = None
-    if progress and r.is_main:
-        from tqdm import tqdm
-
-        bar = tqdm(total=r.cfg.steps, initial=r.start, desc=f"train {model_cfg.model}", dynamic_ncols=True)
-    t0 = time.perf_counter()
-    t_probe, refix, asked = t0, -1, r.cfg.steps  # a budget may shorten the run, never lengthen it
-    t_rate, s_rate = t0, r.start
+    loop = _start_loop(r, model_cfg.model, progress)
     done = r.start
     try:
         step = r.start
         while step < r.cfg.steps:
-            # the final phase starts from a step fixed by the run's length (set once the budget
-            # has fixed it, before the phase begins), so a resumed run switches at the same step
-            if final_batches is not None and step >= max(final_phase_start(r.cfg), refix):
-                ds, idx = r.final_ds, final_batches.indices(step)
-            else:
-                ds, idx = r.train_ds, batches.indices(step)
-            x = torch.from_numpy(augment(ds, idx, step, r.cfg, r.data.skeleton)).to(r.dev)
-            lr = r.opt.param_groups[0]["lr"]
-            try:
-                loss = train_step(r.model, r.module, r.opt, r.sched, x, r.cfg)
-            except FloatingPointError as e:
-                saved = saved_step(last)
-                good = f"{last} (step {saved}), intact" if saved is not None else "none written yet"
-                raise GraphMoGlowError(
-                    f"loss is {e.args[0]} at step {step + 1}; stopped. Last good checkpoint: {good}") from None
-            if r.distributed:  # log the global batch's loss, not rank 0's share of it
-                loss = _global_mean(loss, world, r.dev)
+            loss, lr = _train_one(r, batches, final_batches, step, world, loop.refix)
             done = step = step + 1
             now = time.perf_counter()
-            wall = r.wall_prev + now - t0
-            if done == r.start + BUDGET_WARMUP_STEPS:
-                t_probe = now
-            probe_end = r.start + BUDGET_WARMUP_STEPS + BUDGET_PROBE_STEPS
-            if done == probe_end and r.is_main:
-                per = (now - t_probe) / BUDGET_PROBE_STEPS
-                _say(f"train {model_cfg.model}: {per:.3f} s/step measured over steps {done - BUDGET_PROBE_STEPS + 1}-"
-                     f"{done} ({60.0 / per:.0f} steps/min, {r.cfg.precision})")
-            if budget_s > 0 and r.cfg.schedule != "noam" and not resume and done in (probe_end, refix):
-                # A schedule sized to the run needs its length; Noam's does not, so a Noam run
-                # simply trains until the budget (or `steps`) runs out.  The first estimate
-                # adds 5 % for the validation and checkpoints its probe did not see; the
-                # second, at a quarter of the run, has seen them.
-                per_step = (now - t_probe) / (done - r.start - BUDGET_WARMUP_STEPS)
-                if done == probe_end:
-                    per_step *= 1.05
-                _set_steps(r, max(done, min(asked, int((budget_s - wall) / per_step) + done)))
-                if done == probe_end:
-                    refix = max(done + 1, r.cfg.steps // 4)
-                if bar is not None:
-                    bar.total = r.cfg.steps
-            out_of_time = budget_s > 0 and wall >= budget_s
-            final = done == r.cfg.steps or out_of_time
-            rate = (done - s_rate) / max(now - t_rate, 1e-9)
-            row: dict[str, Any] = {}
-            if done % r.cfg.eval_every == 0 or final:
-                stats = evaluate_nll(r.model, r.val, r.cfg.batch_size, r.dev)
-                row.update(val_nll=f"{stats['nll_nats_per_dim']:.6f}",
-                           val_bits_per_frame=f"{stats['nll_bits_per_frame']:.3f}")
-                if stats["nll_nats_per_dim"] < r.best_val:
-                    r.best_val = stats["nll_nats_per_dim"]
-                    if r.is_main:
-                        save_checkpoint(r.run / "best.pt", r.model, r.cfg, done, r.opt, r.sched, r.best_val, summary, wall)
-            if row or done % r.cfg.log_every == 0:
-                log.row(step=done, lr=f"{lr:.6g}", train_nll=f"{loss:.6f}", steps_per_s=f"{rate:.3f}",
-                        wall_s=f"{wall:.1f}", **row)
-                t_rate, s_rate = now, done
-            if out_of_time:
-                _set_steps(r, done)  # the checkpoint then says the run is complete
-            if r.is_main and (done % r.cfg.ckpt_every == 0 or final):
-                save_checkpoint(last, r.model, r.cfg, done, r.opt, r.sched, r.best_val, summary, wall)
-            if bar is not None:
-                bar.update(1)
-                bar.set_postfix(loss=f"{loss:.3f}", nll=row.get("val_nll", "-"), it_s=f"{rate:.2f}")
+            wall = r.wall_prev + now - loop.t0
+            _time_budget(r, loop, done, now, wall, resume, model_cfg.model)
+            _record(r, loop, done, now, wall, loss, lr)
     finally:
-        if bar is not None:
-            bar.close()
-        log.close()
+        loop.close()
     if r.distributed:
         import torch.distributed as dist
 
         dist.barrier()
     return {"step": max(done, r.start), "best_val_nll": r.best_val, "precision": r.cfg.precision,
-            "wall_s": r.wall_prev + time.perf_counter() - t0, "last": str(last), "best": str(r.run / "best.pt")}
+            "wall_s": r.wall_prev + time.perf_counter() - loop.t0, "last": str(r.run / "last.pt"),
+            "best": str(r.run / "best.pt")}
 
 
 # -- command line -----------------------------------------------------------------------
