@@ -6,8 +6,9 @@ histories of H real frames, per-frame controls for the frames to generate and op
 frame at a time with *all* samples of all seeds in one batch, the recurrent state carried
 explicitly, on the model's device and in its dtype.  The job `generate_file`
 (`GenerateConfig`; ``graphmoglow generate`` is a thin front on it) picks the seeds from a
-prepared split or a file (`cut_seeds`), builds the controls (`graphmoglow.controls`) and the
-hidden markers (`graphmoglow.masks`) and writes a sequence file (`graphmoglow.io.sequence`).
+prepared split or a file (`seeds.cut_seeds`), builds the controls (`graphmoglow.controls`)
+and the hidden markers (`graphmoglow.masks`) and writes a sequence file
+(`graphmoglow.io.sequence`).
 
 Missing markers (paper protocol): hidden seed markers are zeroed before the model sees
 them; the model replaces them according to its ``mask_fill`` setting (see
@@ -25,9 +26,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .errors import GraphMoGlowError, InputFileError
-from .features import integrate_root, n_joints_of
+from .features import n_joints_of
 from .io.sequence import FALLBACK_FPS, load_sequence, save_sequence, sequence_header
 from .precision import add_precision_arguments, resolve_precision
+from .seeds import SeedSet, cut_seeds  # noqa: F401 (SeedSet: re-exported)
 from .skeleton import Skeleton
 
 if TYPE_CHECKING:
@@ -105,34 +107,12 @@ def generate(
     import torch
 
     device, dtype, np_dtype = placement(model)
-    seeds = np.asarray(seeds, dtype=np_dtype)
-    s, h, d = seeds.shape
-    m = n_joints_of(d)
-    if h != model.history:
-        raise GraphMoGlowError(f"seeds have {h} frames; the model needs its history of {model.history}")
-    controls = np.asarray(controls, dtype=np_dtype)
-    if controls.shape != (s, frames, 3):
-        raise GraphMoGlowError(f"controls have shape {controls.shape}; expected {(s, frames, 3)}")
-    window = np.arange(s, dtype=np.int64) if seed_index is None else np.asarray(seed_index, dtype=np.int64)
-    if window.shape != (s,):
-        raise GraphMoGlowError(f"seed_index has shape {window.shape}; expected ({s},)")
+    seeds, controls, window, m = _checked_inputs(model, seeds, controls, frames, seed_index, np_dtype)
+    s, h, _ = seeds.shape
     b = s * samples
     rep = np.repeat(np.arange(s), samples)
-    full_hidden = np.zeros((b, h + frames, m), dtype=bool)
-    if hidden is not None:
-        hidden = np.asarray(hidden, dtype=bool)
-        hidden = hidden[rep] if hidden.shape[0] == s and samples > 1 else hidden
-        if hidden.shape != (b, h, m):
-            raise GraphMoGlowError(f"hidden has shape {hidden.shape}; expected {(b, h, m)} or {(s, h, m)}")
-        full_hidden[:, :h] = hidden
-
-    buf = np.zeros((b, h + frames, d), dtype=np_dtype)
-    buf[:, :h] = seeds[rep]
-    buf[:, h:, 3 * m :] = controls[rep]
-    # Hidden seed markers are zeroed so that nothing of them can reach the model even if a
-    # model ignored the mask; the model then fills them as its mask_fill says.
-    pose = buf[:, :h, : 3 * m].reshape(b, h, m, 3)
-    pose[full_hidden[:, :h]] = 0.0
+    full_hidden = _full_hidden(hidden, rep, s, samples, h, frames, m)
+    buf = _start_buffer(seeds, controls, rep, full_hidden, frames, np_dtype)
     any_hidden = bool(full_hidden.any())
 
     gen = torch.Generator().manual_seed(int(seed))
@@ -145,20 +125,7 @@ def generate(
 
         ref = seed_bone_lengths(buf[:, :h], full_hidden[:, :h], model.skeleton, reference_bone_cm)
         rule = BoneRule(model.skeleton, torch.as_tensor(ref, device=device, dtype=dtype), bone_limit_cm, redraws)
-    model.eval()
-    with torch.inference_mode():
-        state = model.initial_state(b)
-        for t in range(h, h + frames):
-            # Draw z ourselves from a seeded CPU generator (scaled by the temperature, then
-            # moved to the model's device) so that the output depends only on `seed`, not on
-            # the global torch RNG, and every device draws the same latents.
-            z = (torch.randn(b, 3 * m, generator=gen, dtype=dtype) * temperature).to(device)
-            hm = history_mask[:, t - h : t] if any_hidden and t - h < h else None
-            new_pose, new_state = model.sample_step(x[:, t - h : t], x[:, t, 3 * m :], state, 1.0, hm, z)
-            if rule is not None:
-                new_pose, new_state = rule.apply(model, x[:, t - h : t], x[:, t, 3 * m :], state, hm,
-                                                 new_pose, new_state, gen, temperature)
-            x[:, t, : 3 * m], state = new_pose, new_state
+    _unroll(model, x, history_mask if any_hidden else None, rule, gen, temperature, h, frames)
     out = to_numpy(x, np_dtype).copy()
     out[:, :h] = seeds[rep]  # the true seed values, hidden markers included (see `hidden`)
     generated = np.zeros((b, h + frames), dtype=bool)
@@ -168,104 +135,80 @@ def generate(
             "projected_frames": rule.projected if rule else 0}
 
 
-# --- seeds from data -----------------------------------------------------------------------
+def _checked_inputs(model: Any, seeds: np.ndarray, controls: np.ndarray, frames: int, seed_index: np.ndarray | None,
+                    np_dtype: np.dtype) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """`generate`'s seeds (S, H, D) and controls in `np_dtype`, its seed index (S,) and the
+    number of joints M, after checking that their shapes agree with each other and the model."""
+    seeds = np.asarray(seeds, dtype=np_dtype)
+    s, h, d = seeds.shape
+    m = n_joints_of(d)
+    if h != model.history:
+        raise GraphMoGlowError(f"seeds have {h} frames; the model needs its history of {model.history}")
+    controls = np.asarray(controls, dtype=np_dtype)
+    if controls.shape != (s, frames, 3):
+        raise GraphMoGlowError(f"controls have shape {controls.shape}; expected {(s, frames, 3)}")
+    window = np.arange(s, dtype=np.int64) if seed_index is None else np.asarray(seed_index, dtype=np.int64)
+    if window.shape != (s,):
+        raise GraphMoGlowError(f"seed_index has shape {window.shape}; expected ({s},)")
+    return seeds, controls, window, m
 
 
-@dataclass
-class SeedSet:
-    """Seed windows cut from a split's full clips.
-
-    Arguments:
-        windows: (S, L, D) float32 frames from the window's start (L = H, or H + frames
-            when the data's control and ground truth are used).
-        origin: (S, 3) world root (x, z, theta) at each window's first frame.
-        clip: (S,) int64 index of the clip each window comes from; start: (S,) first frame.
-        names: clip name per window.
-        report: counts of what was used, skipped and reused (goes into the header).
-    """
-
-    windows: np.ndarray
-    origin: np.ndarray
-    clip: np.ndarray
-    start: np.ndarray
-    names: list[str]
-    report: dict
-
-    def spread(self, n: int) -> "SeedSet":
-        """`n` seeds evenly spaced over these (all of them if there are fewer): a small sample
-        that spans every clip instead of the first clips in name order."""
-        if n >= len(self.windows):
-            return self
-        idx = np.linspace(0, len(self.windows) - 1, n).round().astype(np.int64)
-        return SeedSet(self.windows[idx], self.origin[idx], self.clip[idx], self.start[idx],
-                       [self.names[i] for i in idx], {**self.report, "seeds": n, "spread_from": len(self.windows)})
-
-    @property
-    def window_index(self) -> np.ndarray:
-        """(S,) int64: the distinct window each seed is, numbered in (clip, start) order;
-        seeds that reuse a window (more asked for than the data has) share its number.
-        This is the ``seed_index`` of the sequence files written from these seeds."""
-        _, inverse = np.unique(np.stack([self.clip, self.start], axis=1), axis=0, return_inverse=True)
-        return inverse.reshape(-1).astype(np.int64)
+def _full_hidden(hidden: np.ndarray | None, rep: np.ndarray, s: int, samples: int, h: int, frames: int,
+                 m: int) -> np.ndarray:
+    """(S * samples, H + frames, M) bool: `hidden` (of the S seeds, or of every row) on the H
+    seed frames, nothing hidden on the frames to generate."""
+    b = len(rep)
+    full_hidden = np.zeros((b, h + frames, m), dtype=bool)
+    if hidden is not None:
+        hidden = np.asarray(hidden, dtype=bool)
+        hidden = hidden[rep] if hidden.shape[0] == s and samples > 1 else hidden
+        if hidden.shape != (b, h, m):
+            raise GraphMoGlowError(f"hidden has shape {hidden.shape}; expected {(b, h, m)} or {(s, h, m)}")
+        full_hidden[:, :h] = hidden
+    return full_hidden
 
 
-def cut_seeds(
-    clips: list[np.ndarray],
-    length: int,
-    n_seeds: int | None,
-    origins: np.ndarray | None = None,
-    names: list[str] | None = None,
-    source: str = "",
-    stride: int | None = None,
-) -> SeedSet:
-    """Windows of `length` frames starting every `stride` frames (default `length`: no
-    overlap): the first window of every long-enough clip, then every clip's second window,
-    and so on, until `n_seeds` (all windows if None).
+def _start_buffer(seeds: np.ndarray, controls: np.ndarray, rep: np.ndarray, full_hidden: np.ndarray, frames: int,
+                  np_dtype: np.dtype) -> np.ndarray:
+    """(S * samples, H + frames, D): each row's seed frames, then zeros for the poses to
+    generate under the controls they follow."""
+    b = len(rep)
+    _, h, d = seeds.shape
+    m = full_hidden.shape[-1]
+    buf = np.zeros((b, h + frames, d), dtype=np_dtype)
+    buf[:, :h] = seeds[rep]
+    buf[:, h:, 3 * m :] = controls[rep]
+    # Hidden seed markers are zeroed so that nothing of them can reach the model even if a
+    # model ignored the mask; the model then fills them as its mask_fill says.
+    pose = buf[:, :h, : 3 * m].reshape(b, h, m, 3)
+    pose[full_hidden[:, :h]] = 0.0
+    return buf
 
-    Clips shorter than `length` are skipped (counted in the report).  If more seeds are
-    asked for than there are windows, windows are reused in the same order (their samples
-    still differ: every row draws its own latents); the report says how many.
-    """
-    order: list[tuple[int, int]] = []
-    stride = length if stride is None else int(stride)
-    per_clip = [(len(c) - length) // stride + 1 if len(c) >= length else 0 for c in clips]
-    for k in range(max(per_clip, default=0)):
-        order.extend((i, k * stride) for i, n in enumerate(per_clip) if n > k)
-    skipped = sum(1 for n in per_clip if n == 0)
-    if not order:
-        longest = max((len(c) for c in clips), default=0)
-        raise GraphMoGlowError(
-            f"{source}: no clip has the {length} frames needed (longest has {longest}); "
-            "ask for fewer --frames or use a synthetic --control"
-        )
-    want = len(order) if n_seeds is None else int(n_seeds)
-    reused = max(0, want - len(order))
-    picked = [order[i % len(order)] for i in range(want)]
-    windows = np.stack([clips[i][s : s + length] for i, s in picked]).astype(np.float32)
-    origin = np.zeros((want, 3))
-    for row, (i, s) in enumerate(picked):
-        o = np.zeros(3) if origins is None else np.asarray(origins[i], dtype=np.float64)
-        if s:
-            pos, theta = integrate_root(clips[i][: s + 1, -3:].astype(np.float64), o)
-            origin[row] = [pos[s, 0], pos[s, 1], theta[s]]
-        else:
-            origin[row] = o
-    report = {
-        "clips": len(clips),
-        "clips_too_short": skipped,
-        "windows_available": len(order),
-        "seeds": want,
-        "seeds_reused": reused,
-        "window_frames": length,
-    }
-    return SeedSet(
-        windows,
-        origin,
-        np.array([i for i, _ in picked], dtype=np.int64),
-        np.array([s for _, s in picked], dtype=np.int64),
-        [(names[i] if names is not None else str(i)) for i, _ in picked],
-        report,
-    )
+
+def _unroll(model: Any, x: torch.Tensor, history_mask: torch.Tensor | None, rule: Any, gen: torch.Generator,
+            temperature: float, h: int, frames: int) -> None:
+    """Fill the poses of frames H..H + frames - 1 of `x` (B, H + frames, D) in place, one
+    ``model.sample_step`` at a time with the recurrent state carried; `history_mask` (True =
+    observed; None: nothing hidden) conditions the steps whose history still holds seed
+    frames, and `rule` (a `bone_rule.BoneRule`, or None) may redraw each new pose."""
+    import torch
+
+    b, m = x.shape[0], n_joints_of(x.shape[-1])
+    device, dtype = x.device, x.dtype
+    model.eval()
+    with torch.inference_mode():
+        state = model.initial_state(b)
+        for t in range(h, h + frames):
+            # Draw z ourselves from a seeded CPU generator (scaled by the temperature, then
+            # moved to the model's device) so that the output depends only on `seed`, not on
+            # the global torch RNG, and every device draws the same latents.
+            z = (torch.randn(b, 3 * m, generator=gen, dtype=dtype) * temperature).to(device)
+            hm = history_mask[:, t - h : t] if history_mask is not None and t - h < h else None
+            new_pose, new_state = model.sample_step(x[:, t - h : t], x[:, t, 3 * m :], state, 1.0, hm, z)
+            if rule is not None:
+                new_pose, new_state = rule.apply(model, x[:, t - h : t], x[:, t, 3 * m :], state, hm,
+                                                 new_pose, new_state, gen, temperature)
+            x[:, t, : 3 * m], state = new_pose, new_state
 
 
 # --- the job ---------------------------------------------------------------------------------
