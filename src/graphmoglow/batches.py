@@ -1,0 +1,77 @@
+"""Training batches of a prepared split: which windows each step trains on, and their augmentation.
+
+Where it sits: between `graphmoglow.data`'s lazy `WindowDataset` and the training loop
+(`graphmoglow.train`): `WindowBatches` gives the window indices of step s (a seeded
+`DistributedSampler` permutation per epoch, each rank its share), `augment` slices those
+windows and mirrors, time-reverses and perturbs them.  Both depend on nothing but the run's
+seed, the step and the window index, so a resumed run sees the same batches.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from .errors import GraphMoGlowError
+from .features import mirror, reverse, split
+from .skeleton import Skeleton
+
+if TYPE_CHECKING:
+    from .data import WindowDataset
+
+
+class WindowBatches:
+    """Deterministic batches: the windows and augmentation of step s depend only on s.
+
+    Arguments:
+        n: number of training windows.
+        batch_size: global batch size.
+        seed: run seed.
+        world: DDP world size; rank: this process's rank.
+    """
+
+    def __init__(self, n: int, batch_size: int, seed: int, world: int = 1, rank: int = 0):
+        if batch_size % world:
+            raise GraphMoGlowError(f"batch_size {batch_size} is not divisible by {world} processes")
+        if n < batch_size:
+            raise GraphMoGlowError(f"only {n} training windows for a batch of {batch_size}")
+        from torch.utils.data import DistributedSampler
+
+        self.local = batch_size // world
+        self.sampler = DistributedSampler(range(n), num_replicas=world, rank=rank, shuffle=True,
+                                          seed=seed, drop_last=True)
+        self.per_epoch = len(self.sampler) // self.local
+        self._epoch, self._order = -1, np.zeros(0, dtype=np.int64)
+
+    def indices(self, step: int) -> np.ndarray:
+        epoch, i = divmod(step, self.per_epoch)
+        if epoch != self._epoch:
+            self.sampler.set_epoch(epoch)
+            self._epoch, self._order = epoch, np.fromiter(iter(self.sampler), dtype=np.int64)
+        return self._order[i * self.local : (i + 1) * self.local]
+
+
+def augment(windows: WindowDataset, idx: np.ndarray, step: int, cfg: Any, skeleton: Skeleton) -> np.ndarray:
+    """The windows `idx` of `windows`, each mirrored / reversed with p = 0.5 and with the pose
+    noise (`noise_cm`) added, all decided by (seed, step, window index) so that a resumed run
+    sees the same batches.  A reversed window is reversed with the true step into its first
+    frame (`WindowDataset.with_frame_before`), so every control it carries is a real one."""
+    out = windows.batch(idx).copy()
+    if not (cfg.mirror or cfg.reverse or cfg.noise_cm > 0):
+        return out
+    pose_dim = skeleton.pose_dim
+    for b, i in enumerate(idx):
+        rng = np.random.default_rng([cfg.seed, step, int(i)])
+        u = rng.random(2)
+        reversing = cfg.reverse and u[1] < 0.5
+        x = windows.with_frame_before(int(i)) if reversing else out[b]
+        if cfg.mirror and u[0] < 0.5:
+            x = mirror(x, skeleton)
+        if reversing:
+            w = out.shape[1]
+            x = reverse(x[1:], before=split(x[0])[1]) if len(x) > w else reverse(x)
+        out[b] = x
+        if cfg.noise_cm > 0:
+            out[b, :, :pose_dim] += rng.normal(0.0, cfg.noise_cm, size=out[b, :, :pose_dim].shape)
+    return out
