@@ -3,7 +3,8 @@
 This is the bottom of the data pipeline (``graphmoglow prepare`` reads BVH through it, the
 export command writes BVH through it).  A `BvhMotion` keeps the file's structure as plain
 arrays: the joint tree, each joint's OFFSET and CHANNELS, the End Sites and the raw MOTION
-values.  `BvhMotion.world_positions` turns it into world joint positions in float64.
+values.  `BvhMotion.world_positions` turns it into world joint positions in float64 (the
+rotation maths, FK and resampling: `graphmoglow.io.kinematics`).
 
 Conventions honoured (BVH has several dialects; these are the ones real files need):
 
@@ -29,10 +30,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from ..atomic import atomic_path
 from ..errors import InputFileError
+# The rotation maths (re-exported: these names are importable from here, as before).
+from .kinematics import axis_rotation, forward_kinematics, resample_local, resample_times, slerp  # noqa: F401
 
 #: CMU ASF/AMC length unit in centimetres ((1 / 0.45) * 2.54 / 100 m = 0.056444 m).
 CMU_UNIT_CM = 0.056444 * 100.0
@@ -100,7 +102,7 @@ class BvhMotion:
                 if name.endswith("position"):
                     trans[:, k, axis] = block[:, c]
                 else:
-                    m = _axis_rotation(axis, np.radians(block[:, c]))
+                    m = axis_rotation(axis, np.radians(block[:, c]))
                     r = m if r is None else r @ m  # intrinsic: right-multiply in listed order
             if r is not None:
                 rot[:, k] = r
@@ -116,72 +118,6 @@ class BvhMotion:
         if fps is not None and not math.isclose(fps, self.fps, rel_tol=1e-4):
             rot, trans = resample_local(rot, trans, self.fps, fps)
         return forward_kinematics(rot, trans, self.parents) * scale
-
-
-def _axis_rotation(axis: int, angle: np.ndarray) -> np.ndarray:
-    """(F, 3, 3) rotation matrices by `angle` (radians) about the x, y or z axis."""
-    c, s = np.cos(angle), np.sin(angle)
-    m = np.zeros((len(angle), 3, 3))
-    i, k = [(1, 2), (2, 0), (0, 1)][axis]  # the plane the rotation acts in, right-handed
-    m[:, axis, axis] = 1.0
-    m[:, i, i] = c
-    m[:, k, k] = c
-    m[:, i, k] = -s
-    m[:, k, i] = s
-    return m
-
-
-def forward_kinematics(rot: np.ndarray, trans: np.ndarray, parents: tuple[int, ...] | list[int]) -> np.ndarray:
-    """World positions (F, J, 3) from local rotations (F, J, 3, 3) and translations (F, J, 3)."""
-    f, j = rot.shape[:2]
-    glob = np.empty_like(rot)
-    pos = np.empty((f, j, 3))
-    for k, p in enumerate(parents):
-        if p < 0:
-            glob[:, k] = rot[:, k]
-            pos[:, k] = trans[:, k]
-        else:
-            glob[:, k] = glob[:, p] @ rot[:, k]
-            pos[:, k] = pos[:, p] + np.einsum("fab,fb->fa", glob[:, p], trans[:, k])
-    return pos
-
-
-def slerp(q0: np.ndarray, q1: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """Spherical interpolation of unit quaternions (..., 4) with weights w (...) in [0, 1]."""
-    dot = np.sum(q0 * q1, axis=-1)
-    q1 = np.where(dot[..., None] < 0, -q1, q1)  # shorter arc: q and -q are the same rotation
-    dot = np.abs(dot).clip(max=1.0)
-    angle = np.arccos(dot)
-    sin = np.sin(angle)
-    small = sin < 1e-8  # nearly equal rotations: linear interpolation is exact enough
-    safe = np.where(small, 1.0, sin)
-    a = np.where(small, 1.0 - w, np.sin((1.0 - w) * angle) / safe)
-    b = np.where(small, w, np.sin(w * angle) / safe)
-    q = a[..., None] * q0 + b[..., None] * q1
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
-
-
-def resample_times(n_frames: int, src_fps: float, dst_fps: float) -> np.ndarray:
-    """Fractional source-frame indices of the output frames (covering the clip, no extrapolation)."""
-    duration = (n_frames - 1) / src_fps
-    n_out = int(math.floor(duration * dst_fps + 1e-6)) + 1
-    return np.arange(n_out) * (src_fps / dst_fps)
-
-
-def resample_local(
-    rot: np.ndarray, trans: np.ndarray, src_fps: float, dst_fps: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Local rotations by slerp and translations linearly, from `src_fps` to `dst_fps`."""
-    f, j = rot.shape[:2]
-    s = resample_times(f, src_fps, dst_fps)
-    i0 = np.minimum(np.floor(s + 1e-9).astype(int), f - 1)
-    i1 = np.minimum(i0 + 1, f - 1)
-    w = np.clip(s - i0, 0.0, 1.0)
-    quat = Rotation.from_matrix(rot.reshape(-1, 3, 3)).as_quat().reshape(f, j, 4)
-    q = slerp(quat[i0], quat[i1], np.broadcast_to(w[:, None], (len(s), j)))
-    new_rot = Rotation.from_quat(q.reshape(-1, 4)).as_matrix().reshape(len(s), j, 3, 3)
-    new_trans = trans[i0] * (1.0 - w)[:, None, None] + trans[i1] * w[:, None, None]
-    return new_rot, new_trans
 
 
 # --- reading -----------------------------------------------------------------------------
@@ -228,6 +164,76 @@ class _Tokens:
         return v
 
 
+class _Hierarchy:
+    """The joint tree of a HIERARCHY section, read from its tokens by `joint` (one call per
+    joint, children recursively): names, parents, OFFSETs and CHANNELS in file order, and
+    the End Sites."""
+
+    def __init__(self, tokens: _Tokens):
+        self.tokens, self.path = tokens, tokens.path
+        self.names: list[str] = []
+        self.parents: list[int] = []
+        self.offsets: list[list[float]] = []
+        self.channels: list[tuple[str, ...]] = []
+        self.end_sites: dict[int, np.ndarray] = {}
+
+    def offset(self) -> list[float]:
+        self.tokens.take("OFFSET")
+        return [self.tokens.number("OFFSET") for _ in range(3)]
+
+    def channel_list(self, name: str) -> tuple[str, ...]:
+        """The channels of joint `name` from its CHANNELS line (none without one)."""
+        tokens = self.tokens
+        if (tokens.peek() or "").upper() != "CHANNELS":
+            return ()
+        tokens.take()
+        cline = tokens.line()
+        n = tokens.number("CHANNELS count")
+        if n != int(n) or n < 0:
+            raise InputFileError(self.path, f"bad CHANNELS count {n}", cline)
+        got = []
+        for _ in range(int(n)):
+            cline = tokens.line()
+            c = tokens.take(what="channel name")
+            if c.lower() not in _CHANNEL_NAMES:
+                raise InputFileError(self.path, f"unknown channel {c!r} on joint {name!r}", cline)
+            got.append(_CHANNEL_NAMES[c.lower()])
+        return tuple(got)
+
+    def joint(self, parent: int) -> None:
+        """The joint whose name comes next, child of `parent`, up to its closing brace."""
+        tokens = self.tokens
+        line = tokens.line()
+        name = tokens.take(what="joint name")
+        if name in self.names:
+            raise InputFileError(self.path, f"duplicate joint name {name!r}", line)
+        k = len(self.names)
+        self.names.append(name)
+        self.parents.append(parent)
+        tokens.take("{")
+        self.offsets.append(self.offset())
+        self.channels.append(self.channel_list(name))
+        while True:
+            tok = tokens.peek()
+            if tok is None:
+                tokens.take("}")
+            up = tok.upper()
+            if up == "}":
+                tokens.take()
+                return
+            if up == "JOINT":
+                tokens.take()
+                self.joint(k)
+            elif up == "END":
+                tokens.take()
+                tokens.take("Site")
+                tokens.take("{")
+                self.end_sites[k] = np.array(self.offset(), dtype=np.float64)
+                tokens.take("}")
+            else:
+                raise InputFileError(self.path, f"unexpected {tok!r} in joint {name!r}", tokens.line())
+
+
 def read_bvh(path: str | Path) -> BvhMotion:
     """Parse a BVH file; malformed content raises `InputFileError` naming file and line."""
     path = str(path)
@@ -249,76 +255,21 @@ def parse_bvh(text: str, path: str = "<string>") -> BvhMotion:
         raise InputFileError(path, "missing MOTION section", len(lines))
 
     tokens = _Tokens(path, lines, first + 1, motion_line)
-    names: list[str] = []
-    parents: list[int] = []
-    offsets: list[list[float]] = []
-    channels: list[tuple[str, ...]] = []
-    end_sites: dict[int, np.ndarray] = {}
-
-    def offset() -> list[float]:
-        tokens.take("OFFSET")
-        return [tokens.number("OFFSET") for _ in range(3)]
-
-    def joint(parent: int) -> None:
-        line = tokens.line()
-        name = tokens.take(what="joint name")
-        if name in names:
-            raise InputFileError(path, f"duplicate joint name {name!r}", line)
-        k = len(names)
-        names.append(name)
-        parents.append(parent)
-        tokens.take("{")
-        offsets.append(offset())
-        chans: tuple[str, ...] = ()
-        if (tokens.peek() or "").upper() == "CHANNELS":
-            tokens.take()
-            cline = tokens.line()
-            n = tokens.number("CHANNELS count")
-            if n != int(n) or n < 0:
-                raise InputFileError(path, f"bad CHANNELS count {n}", cline)
-            got = []
-            for _ in range(int(n)):
-                cline = tokens.line()
-                c = tokens.take(what="channel name")
-                if c.lower() not in _CHANNEL_NAMES:
-                    raise InputFileError(path, f"unknown channel {c!r} on joint {name!r}", cline)
-                got.append(_CHANNEL_NAMES[c.lower()])
-            chans = tuple(got)
-        channels.append(chans)
-        while True:
-            tok = tokens.peek()
-            if tok is None:
-                tokens.take("}")
-            up = tok.upper()
-            if up == "}":
-                tokens.take()
-                return
-            if up == "JOINT":
-                tokens.take()
-                joint(k)
-            elif up == "END":
-                tokens.take()
-                tokens.take("Site")
-                tokens.take("{")
-                end_sites[k] = np.array(offset(), dtype=np.float64)
-                tokens.take("}")
-            else:
-                raise InputFileError(path, f"unexpected {tok!r} in joint {name!r}", tokens.line())
-
+    tree = _Hierarchy(tokens)
     tokens.take("ROOT")
-    joint(-1)
+    tree.joint(-1)
     if tokens.peek() is not None:
         raise InputFileError(path, f"unexpected {tokens.peek()!r} after the ROOT joint (only one ROOT is supported)", tokens.line())
 
-    n_channels = sum(len(c) for c in channels)
+    n_channels = sum(len(c) for c in tree.channels)
     frames, frame_time, data_line = _motion_header(path, lines, motion_line)
     values = _motion_values(path, lines, data_line, frames, n_channels)
     return BvhMotion(
-        names=tuple(names),
-        parents=tuple(parents),
-        offsets=np.array(offsets, dtype=np.float64).reshape(-1, 3),
-        channels=tuple(channels),
-        end_sites=end_sites,
+        names=tuple(tree.names),
+        parents=tuple(tree.parents),
+        offsets=np.array(tree.offsets, dtype=np.float64).reshape(-1, 3),
+        channels=tuple(tree.channels),
+        end_sites=tree.end_sites,
         frame_time=frame_time,
         values=values,
         path=path,
