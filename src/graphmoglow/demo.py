@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -41,14 +42,10 @@ def demo(source: str | Path, out: str | Path, clips: int = 120, steps: int = 600
     import time
 
     from . import experiment
-    from .checkpoint import load_checkpoint
-    from .config import resolve_config
     from .figures import plot_footstep_curves
-    from .prepare import PrepareConfig, find_sources, prepare
+    from .prepare import find_sources
     from .io.sequence import save_sequence
     from .precision import resolve_precision
-    from .train import train
-    from .viz import render_animation, render_fill_strip, render_strip
 
     log = experiment.log_line
     t0 = time.time()
@@ -60,6 +57,54 @@ def demo(source: str | Path, out: str | Path, clips: int = 120, steps: int = 600
     if not files:
         raise GraphMoGlowError(f"{source}: no BVH or npz files found")
     prep = out / "prepared"
+    model, info, ckpt_path, what, pick = _demo_model(files, prep, out, clips, steps, seed, checkpoint, precision)
+
+    model.set_bf16(precision == "bf16")
+    seeds, data = experiment.test_sequences(prep, model.history, DEMO_FRAMES, None)
+    seeds = seeds.spread(DEMO_SEQUENCES)  # over every test clip, not the first ones by name (all runs)
+    skel, fps = data.skeleton, data.fps
+    truth = seeds.windows
+    sequences = experiment.EvaluationSet(truth, seeds.origin, skel, fps, model.history)
+    log(f"generate {len(truth)} sequences x {DEMO_FRAMES} frames with the right arm hidden in the seed, "
+        "reconstruct it (fill procedure, mean of 8 candidates), evaluate")
+    proc = experiment.Procedure("fill", 8, "mean")  # reconstruct's default
+    result = experiment.run_setting(model, sequences, "right_arm", procedures=(proc,),
+                                    checkpoint=ckpt_path, source="demo", generated_path=out / "generated.npz",
+                                    key="demo_right_arm", seed=seed)
+    gen_metrics = result.generation_metrics
+    rec = result.reconstructed[proc.tag]
+    save_sequence(out / "reconstructed.npz", rec, result.full_mask, np.zeros(truth.shape[:2], dtype=bool),
+                  np.arange(len(truth)), {**result.header, "procedure": proc.name, "samples": proc.samples, "combine": proc.combine}, origin=seeds.origin,
+                  ground_truth=truth)
+    filled = result.row.reconstructions[proc.tag]
+    rec_metrics = {k: filled[k] for k in RECONSTRUCTION_METRICS}
+    save_json(out / "metrics.json", {"generation": gen_metrics, "reconstruction": rec_metrics})
+    plot_footstep_curves({"GT": gen_metrics["reference"]["footsteps"], "STMG": gen_metrics["footsteps"]},
+                         out / "footsteps.png", reference="GT")
+    log("render")
+    _demo_render(result.generation, rec, truth, result.full_mask, seeds.origin, skel, fps, out)
+    wall = time.time() - t0
+    summary = out / "summary.md"
+    text = _summary_text(len(pick), what, info, len(truth), model.history, wall, gen_metrics, rec_metrics,
+                         bool(checkpoint))
+    save_with(summary, lambda tmp: tmp.write_text(text))
+    log(f"done in {wall:.0f} s; see {summary}")
+    return summary
+
+
+def _demo_model(files: list[Path], prep: Path, out: Path, clips: int, steps: int, seed: int,
+                checkpoint: str | None, precision: str) -> tuple[Any, dict, Path, str, list[str]]:
+    """The demo's data and model: with `checkpoint`, every source file prepared with the
+    default split and that model loaded; else `clips` evenly spaced files prepared and a small
+    STMG trained on them for `steps` steps (resumed where ``out/run`` holds one).  Returns the
+    model, its checkpoint info and path, what it is (for the summary) and the files prepared."""
+    from . import experiment
+    from .checkpoint import load_checkpoint
+    from .config import resolve_config
+    from .prepare import PrepareConfig, prepare
+    from .train import train
+
+    log = experiment.log_line
     if checkpoint is not None:
         pick = [str(f) for f in files]
         log(f"prepare {len(pick)} clips (default split) -> {prep}")
@@ -77,43 +122,32 @@ def demo(source: str | Path, out: str | Path, clips: int = 120, steps: int = 600
         train(mc, tc, prep, run, resume=(run / "last.pt").exists(), progress=False)
         model, info = load_checkpoint(run / "best.pt")
         ckpt_path, what = run / "best.pt", f"STMG {steps} steps"
+    return model, info, ckpt_path, what, pick
 
-    model.set_bf16(precision == "bf16")
-    seeds, data = experiment.test_sequences(prep, model.history, DEMO_FRAMES, None)
-    seeds = seeds.spread(DEMO_SEQUENCES)  # over every test clip, not the first ones by name (all runs)
-    skel, fps = data.skeleton, data.fps
-    truth = seeds.windows
-    sequences = experiment.EvaluationSet(truth, seeds.origin, skel, fps, model.history)
-    log(f"generate {len(truth)} sequences x {DEMO_FRAMES} frames with the right arm hidden in the seed, "
-        "reconstruct it (fill procedure, mean of 8 candidates), evaluate")
-    proc = experiment.Procedure("fill", 8, "mean")  # reconstruct's default
-    result = experiment.run_setting(model, sequences, "right_arm", procedures=(proc,),
-                                    checkpoint=ckpt_path, source="demo", generated_path=out / "generated.npz",
-                                    key="demo_right_arm", seed=seed)
-    g, gen_metrics = result.generation, result.generation_metrics
-    rec = result.reconstructed[proc.tag]
-    save_sequence(out / "reconstructed.npz", rec, result.full_mask, np.zeros(truth.shape[:2], dtype=bool),
-                  np.arange(len(truth)), {**result.header, "procedure": proc.name, "samples": proc.samples, "combine": proc.combine}, origin=seeds.origin,
-                  ground_truth=truth)
-    filled = result.row.reconstructions[proc.tag]
-    rec_metrics = {k: filled[k] for k in RECONSTRUCTION_METRICS}
-    save_json(out / "metrics.json", {"generation": gen_metrics, "reconstruction": rec_metrics})
-    plot_footstep_curves({"GT": gen_metrics["reference"]["footsteps"], "STMG": gen_metrics["footsteps"]},
-                         out / "footsteps.png", reference="GT")
-    log("render")
+
+def _demo_render(g: dict, rec: np.ndarray, truth: np.ndarray, full_mask: np.ndarray, origin: np.ndarray, skel: Any,
+                 fps: float, out: Path) -> None:
+    """The first sequence drawn: the generated GIF and strip (`g`: the generation's arrays),
+    the reconstruction's strip and its fill against the truth."""
+    from .viz import render_animation, render_fill_strip, render_strip
+
     render_animation(g["clips"][0], skel, out / "generated.gif", mask=g["hidden"][0], generated=g["generated"][0],
-                     origin=seeds.origin[0], fps=fps, title="demo STMG: generated (orange)")
+                     origin=origin[0], fps=fps, title="demo STMG: generated (orange)")
     render_strip(g["clips"][0], skel, out / "generated_strip.png", mask=g["hidden"][0], generated=g["generated"][0])
-    render_strip(rec[0], skel, out / "reconstructed_strip.png", mask=result.full_mask[0])
-    render_fill_strip(truth[0], rec[0], skel, out / "fill_vs_truth.png", result.full_mask[0])
-    wall = time.time() - t0
-    summary = out / "summary.md"
+    render_strip(rec[0], skel, out / "reconstructed_strip.png", mask=full_mask[0])
+    render_fill_strip(truth[0], rec[0], skel, out / "fill_vs_truth.png", full_mask[0])
+
+
+def _summary_text(n_clips: int, what: str, info: dict, n_sequences: int, history: int, wall: float,
+                  gen_metrics: dict, rec_metrics: dict, shipped: bool) -> str:
+    """summary.md: what ran, the footsteps and bone lengths of the generated motion, the
+    reconstruction's errors, and the files written (`shipped`: no run/ folder)."""
     fs, real = gen_metrics["footsteps"], gen_metrics["reference"]["footsteps"]
-    text = "\n".join([
+    return "\n".join([
         "# graphmoglow demo",
         "",
-        f"{len(pick)} Bandai clips, {what}, best val NLL {info['best_val_nll']:.3f} nats/dim), "
-        f"{len(truth)} sequences x {DEMO_FRAMES} frames, right arm hidden in the {model.history}-frame seed. "
+        f"{n_clips} Bandai clips, {what}, best val NLL {info['best_val_nll']:.3f} nats/dim), "
+        f"{n_sequences} sequences x {DEMO_FRAMES} frames, right arm hidden in the {history}-frame seed. "
         f"Wall time {wall:.0f} s.",
         "",
         f"- footsteps (MoGlow definition): generated f_est {fmt(fs['f_est'])}, "
@@ -124,12 +158,9 @@ def demo(source: str | Path, out: str | Path, clips: int = 120, steps: int = 600
         "the truth, gap frames marked, each frame's error)",
         "",
         "Files: generated.npz, reconstructed.npz, metrics.json, footsteps.png, generated.gif, "
-        "generated_strip.png, reconstructed_strip.png, fill_vs_truth.png, prepared/" + ("." if checkpoint else ", run/ (checkpoints, log.csv)."),
+        "generated_strip.png, reconstructed_strip.png, fill_vs_truth.png, prepared/" + ("." if shipped else ", run/ (checkpoints, log.csv)."),
         "",
     ])
-    save_with(summary, lambda tmp: tmp.write_text(text))
-    log(f"done in {wall:.0f} s; see {summary}")
-    return summary
 
 
 # --- command line ----------------------------------------------------------------------------
