@@ -34,7 +34,8 @@ import numpy as np
 import torch
 
 from graphmoglow.atomic import save_json
-from graphmoglow.checkpoint import load_checkpoint, resolve_checkpoint
+from graphmoglow.gapflow_io import load_model
+from graphmoglow.reconstruction.chosen import GAP_SAMPLES
 from graphmoglow.data import load_prepared
 from graphmoglow.masks import protocol_mask
 from graphmoglow.metrics.reconstruction import reconstruction_scores
@@ -75,17 +76,17 @@ def render(meta: dict) -> str:
         txt = ["" if v is None else (f"**{v['error_cm']:.2f}**" if v["error_cm"] == best else f"{v['error_cm']:.2f}")
                for v in vals]
         out.append(f"| {j}, {k} | " + " | ".join(txt) + " |")
-    map_models = [mdl for m, mdl in cols if m == "map"]
+    map_models = [(m, mdl) for m, mdl in cols if m in ("map", "gap")]
     if map_models:
-        out += ["", "`map` / the best classical baseline of the row (" + ", ".join(BASELINE_METHODS) + "); target <= 0.7.", "",
-                "| setting | best classical | " + " | ".join(f"map {x.upper()}" for x in map_models) + " |",
+        out += ["", "`map` / `gap` / the best classical baseline of the row (" + ", ".join(BASELINE_METHODS) + "); target <= 0.7.", "",
+                "| setting | best classical | " + " | ".join(f"{m} {x.upper()}" for m, x in map_models) + " |",
                 "|---|---|" + "---|" * len(map_models)]
         for j, k in settings:
             classical = [(cell[(j, k, b, None)]["error_cm"], b) for b in BASELINE_METHODS if (j, k, b, None) in cell]
             if not classical:
                 continue
             best, name = min(classical)
-            ratios = [cell.get((j, k, "map", x)) for x in map_models]
+            ratios = [cell.get((j, k, m, x)) for m, x in map_models]
             out.append(f"| {j}, {k} | {name} {best:.2f} | "
                        + " | ".join("" if r is None else f"{r['error_cm'] / best:.2f}" for r in ratios) + " |")
     out += ["", "Bone-length RMSE (cm) / foot skate (cm/s) of the reconstructed frames (ground truth: 0 / its skate).", "",
@@ -129,8 +130,9 @@ def main() -> int:
     ap.add_argument("--checkpoint", action="append", default=[], help="MODEL=CKPT (repeatable)")
     ap.add_argument("--kinds", default=",".join(KINDS))
     ap.add_argument("--joints", default=",".join(JOINTS))
-    ap.add_argument("--methods", default=",".join(BASELINE_METHODS) + ",fill,map")
+    ap.add_argument("--methods", default=",".join(BASELINE_METHODS) + ",fill,map,gap")
     ap.add_argument("--samples", type=int, default=8)
+    ap.add_argument("--gap-samples", type=int, default=GAP_SAMPLES, help="draws a GapFlow fill averages")
     add_precision_arguments(ap)
     ap.add_argument("--seed", type=int, default=2, help="mask seed (2 = the test masks of choose_baselines)")
     ap.add_argument("--out")
@@ -149,7 +151,7 @@ def main() -> int:
     models = {}
     for item in a.checkpoint:
         name, _, path = item.partition("=")
-        model, info = load_checkpoint(resolve_checkpoint(path))
+        model, info = load_model(path)
         model.eval()
         models[name] = (model, info)
     methods = a.methods.split(",")
@@ -192,6 +194,12 @@ def main() -> int:
                 add(kind, joints, method, None, score(filled, truth, hidden, skel, fps), time.perf_counter() - t0)
             starts = {}  # map's start and the precision its anchor metric reads, per metric
             for name, (model, info) in models.items():
+                if info.get("kind") == "gapflow":
+                    if "gap" in methods:
+                        t0 = time.perf_counter()
+                        filled = reconstruct(model, truth, hidden, "gap", samples=a.gap_samples, seed=a.seed)
+                        add(kind, joints, "gap", name, score(filled, truth, hidden, skel, fps), time.perf_counter() - t0)
+                    continue
                 if "fill" in methods:
                     t0 = time.perf_counter()
                     filled = reconstruct(model, truth, hidden, "fill", samples=a.samples, seed=a.seed)

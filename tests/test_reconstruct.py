@@ -199,7 +199,7 @@ def test_reconstruct_job_defaults_and_python_call(tmp_path):
     cfg = config_from_args(ReconstructConfig, args)
     assert cfg == ReconstructConfig(checkpoint="c.pt", input="i.npz", out="o.npz")
     sig = inspect.signature(reconstruct).parameters
-    assert (sig["samples"].default, sig["combine"].default) == (cfg.samples, cfg.combine) == (8, "mean")
+    assert (sig["samples"].default, sig["combine"].default) == (cfg.samples, cfg.combine) == (None, "mean")
     # the job's "auto" is map where the checkpoint carries its start, else the engine's default
     assert cfg.procedure == "auto" and sig["procedure"].default == "fill"
     model, data = tiny_model("mg")
@@ -215,7 +215,7 @@ def test_reconstruct_job_defaults_and_python_call(tmp_path):
     py, cli = load_sequence(path), load_sequence(tmp_path / "cli.npz")
     for name in ("clips", "hidden", "generated", "seed_index", "origin", "ground_truth"):
         assert np.array_equal(getattr(py, name), getattr(cli, name)), name
-    assert py.header["settings"]["samples"] == 8 and py.header["hidden_marker_error_cm"] > 0
+    assert py.header["samples_run"] == 8 and py.header["hidden_marker_error_cm"] > 0
 
 
 def test_reconstruct_command_map_from_a_baseline_with_foot_lock_and_bvh(tmp_path, capsys):

@@ -24,6 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "prepare": ("graphmoglow.prepare", "BVH / MoGlow npz files -> prepared train/val/test windows"),
     "inspect": ("graphmoglow.prepare", "summarise a prepared data folder"),
     "train": ("graphmoglow.train", "train an MG, SMG or STMG flow"),
+    "train-gap": ("graphmoglow.gap_train", "train a GapFlow, the two-sided gap-filling flow"),
     "generate": ("graphmoglow.sampling", "generate motion from seeds under a control path"),
     "reconstruct": ("graphmoglow.reconstruction.job", "fill missing markers (fill, the paper's time reversal, or map)"),
     "evaluate": ("graphmoglow.evaluate", "footstep, bone-length and marker-error metrics"),
@@ -77,10 +78,10 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         raise
     sub = argparse.ArgumentParser(prog=f"graphmoglow {name}", description=help_)
-    getattr(module, f"add_{name}_arguments")(sub)
+    getattr(module, f"add_{name.replace('-', '_')}_arguments")(sub)
     args = sub.parse_args(argv[1:])
     try:
-        code = getattr(module, f"{name}_command")(args)
+        code = getattr(module, f"{name.replace('-', '_')}_command")(args)
     except GraphMoGlowError as e:
         print(f"graphmoglow {name}: error: {e}", file=sys.stderr)
         return 2

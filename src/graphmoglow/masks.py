@@ -218,3 +218,46 @@ def protocol_mask(spec: str, skeleton: Skeleton, n: int, t_len: int, history: in
     length = int(round(float(kind[3:]) * fps))
     a = (t_len - length) // 2
     return setting.build(n, t_len, skeleton.n_joints, seed=seed, default_span=(a, a + length))
+
+
+def training_mask(rng: np.random.Generator, n_frames: int, skeleton: Skeleton) -> np.ndarray:
+    """One random hidden-marker mask (n_frames, M) of the kinds gap filling meets, for training
+    `gapflow.GapFlow`: which joints -- a named group (40 %), two groups (15 %), K random joints,
+    K = 1..8 (35 %), each joint with p = 0.3 (10 %); when -- the first 1..20 frames (the paper's
+    protocol, 25 %), the last 1..20 (10 %), one gap of 1..50 frames anywhere (45 %), random
+    dropouts at 0.02 bursts per frame of mean length 10 (20 %).  Never every marker of a frame."""
+    m = skeleton.n_joints
+    groups = [tuple(g) for g in skeleton.groups.values()] or [(j,) for j in range(m)]
+    u = rng.random()
+    joints = np.zeros(m, dtype=bool)
+    if u < 0.40:
+        joints[list(groups[rng.integers(len(groups))])] = True
+    elif u < 0.55:
+        for g in rng.choice(len(groups), size=min(2, len(groups)), replace=False):
+            joints[list(groups[g])] = True
+    elif u < 0.90:
+        joints[rng.choice(m, size=int(rng.integers(1, min(8, m - 1) + 1)), replace=False)] = True
+    else:
+        joints = rng.random(m) < 0.3
+    if not joints.any() or joints.all():
+        joints[:] = False
+        joints[rng.integers(m)] = True
+    mask = np.zeros((n_frames, m), dtype=bool)
+    v = rng.random()
+    if v < 0.25:
+        mask[: int(rng.integers(1, 21)), joints] = True
+    elif v < 0.35:
+        mask[n_frames - int(rng.integers(1, 21)):, joints] = True
+    elif v < 0.80:
+        length = int(rng.integers(1, min(50, n_frames - 2) + 1))
+        a = int(rng.integers(0, n_frames - length + 1))
+        mask[a : a + length, joints] = True
+    else:
+        starts = rng.random((n_frames, m)) < 0.02
+        lengths = 1 + rng.poisson(9.0, size=starts.shape)
+        for t, j in zip(*np.nonzero(starts & joints[None, :])):
+            mask[t : t + lengths[t, j], j] = True
+        if not mask.any():
+            t = int(rng.integers(n_frames))
+            mask[t : t + 10, joints] = True
+    return mask

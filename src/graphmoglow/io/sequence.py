@@ -139,12 +139,15 @@ def save_sequence(
     origin: np.ndarray | None = None,
     ground_truth: np.ndarray | None = None,
     filled: np.ndarray | None = None,
+    spread: np.ndarray | None = None,
 ) -> None:
     """Write a sequence file atomically (an existing file survives a failure).
 
     Arguments are the fields of `SequenceData` (``hidden`` is stored as ``mask``); float
     arrays are stored as float32 (``origin`` float64, zeros if None).  `filled` (N, T, M)
     bool, written by ``reconstruct``: the entries it filled (every other value is the input's).
+    `spread` (N, T, M) float, written by ``reconstruct --procedure gap``: the fill's uncertainty per
+    filled marker (cm, the RMS distance of the model's draws from the fill; 0 where observed).
     """
     n, t, d = clips.shape
     m = n_joints_of(d)
@@ -164,6 +167,10 @@ def save_sequence(
         if filled.shape != (n, t, m):
             raise ValueError(f"filled has shape {filled.shape}; expected {(n, t, m)}")
         arrays["filled"] = filled.astype(bool, copy=False)
+    if spread is not None:
+        if spread.shape != (n, t, m):
+            raise ValueError(f"spread has shape {spread.shape}; expected {(n, t, m)}")
+        arrays["fill_spread_cm"] = spread.astype(np.float32, copy=False)
     save_npz(path, **arrays)
 
 

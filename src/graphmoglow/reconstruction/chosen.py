@@ -36,6 +36,13 @@ BASELINE_PARAMS: dict[str, dict] = {
 # experiments/choose_map.py, Bandai val, 2026-12-15 (round 6): the joint Gaussian with its chosen window and ridge
 MAP_START = "joint_gaussian:half_width=12,ridge_cm2=1e-4"
 
+#: Draws a GapFlow fill (`gapfill.gap_fill`) averages.
+# provisional (round 9): set before the validation study experiments/choose_gap.py ran
+GAP_SAMPLES = 16
+#: Whether a GapFlow fill is fitted to the take's bone lengths afterwards (`bone_fit.fit_bones`).
+# provisional (round 9): set before the validation study experiments/choose_gap.py ran
+GAP_BONE_FIT = False
+
 #: What a kind without a chosen setting gets: no steps (`map` returns its start).
 NOT_CHOSEN = {"steps": 0}
 

@@ -16,8 +16,10 @@ from ..features import n_joints_of
 from ..sampling import placement
 from .sequential import _poses, sequential_fill
 
-PROCEDURES = ("fill", "paper", "map")
+PROCEDURES = ("fill", "paper", "map", "gap")
 COMBINE = ("best", "mean")
+#: candidate poses per frame of ``fill`` / ``paper`` (and ``map``'s fill start) by default
+FILL_SAMPLES = 8
 
 
 def reconstruct(
@@ -25,12 +27,13 @@ def reconstruct(
     clips: np.ndarray,
     hidden: np.ndarray,
     procedure: str = "fill",
-    samples: int = 8,
+    samples: int | None = None,
     combine: str = "mean",
     seed: int = 0,
     start: np.ndarray | None = None,
     map_config: Any = None,
     start_precision: Any = None,
+    extras: dict | None = None,
 ) -> np.ndarray:
     """Fill the hidden markers of clips (N, T, D) cm; hidden (N, T, M) True = missing.
 
@@ -38,8 +41,9 @@ def reconstruct(
         model: a MotionFlow; the work runs on its device and in its dtype.
         clips: (N, T, D) features, cm (NaN at hidden entries is fine).
         hidden: (N, T, M) bool, True = missing (to fill).
-        procedure: ``fill``, ``paper`` or ``map`` (`reconstruction`'s docstring).
-        samples: candidate poses per frame (1 = a single sample).
+        procedure: ``fill``, ``paper``, ``map`` or, for a GapFlow, ``gap`` (`reconstruction`'s docstring).
+        samples: candidate poses per frame (1 = a single sample), or the draws ``gap`` averages;
+            None: `FILL_SAMPLES`, or `chosen.GAP_SAMPLES` for ``gap``.
         combine: with ``samples > 1``, ``mean`` of the candidates or the ``best`` one.
         seed: seeds the latent draws; the same seed gives the same output.
         start: ``map`` only: (N, T, D) the fill to start from (default: the ``fill`` procedure).
@@ -48,6 +52,7 @@ def reconstruct(
         start_precision: ``map`` only: what the anchor metric reads -- for "gaussian" the start's
             `baselines.FramePrecision`, for "joint" its `baselines.TakePrecision` (a Gaussian
             start's ``fill_as(clips, hidden, "frame" | "take")``; `starts.fill_start`).
+        extras: a dict that ``gap`` fills with ``spread`` (N, T, M), the fill's uncertainty (cm).
 
     Returns a copy of `clips` (float32, float64 for a float64 model) in which only the hidden
     pose entries are replaced (observed values and controls are bit-identical).
@@ -56,6 +61,10 @@ def reconstruct(
         raise GraphMoGlowError(f"unknown procedure {procedure!r}; choose {', '.join(PROCEDURES)}")
     if combine not in COMBINE:
         raise GraphMoGlowError(f"unknown combine {combine!r}; choose {', '.join(COMBINE)}")
+    if samples is None:
+        from .chosen import GAP_SAMPLES
+
+        samples = GAP_SAMPLES if procedure == "gap" else FILL_SAMPLES
     if samples < 1:
         raise GraphMoGlowError("--samples must be >= 1")
     _, _, np_dtype = placement(model)
@@ -66,11 +75,22 @@ def reconstruct(
     h = model.history
     if hidden.shape != (n, t_len, m):
         raise GraphMoGlowError(f"hidden has shape {hidden.shape}; expected {(n, t_len, m)}")
-    if t_len <= h:
+    is_gap = getattr(model.config, "model", None) == "gapflow"
+    if is_gap != (procedure == "gap"):
+        raise GraphMoGlowError("procedure gap needs a GapFlow checkpoint (graphmoglow train-gap)" if not is_gap else
+                               f"a GapFlow fills with procedure gap, not {procedure}")
+    if t_len <= h and not is_gap:
         raise GraphMoGlowError(f"sequences have {t_len} frames; reconstruction needs more than the history of {h}")
     unmasked_nan = np.isnan(clips[..., : 3 * m].reshape(n, t_len, m, 3)).any(-1) & ~hidden
     if unmasked_nan.any() or np.isnan(clips[..., 3 * m :]).any():
         raise GraphMoGlowError("NaN values outside the mask (or in the controls); mark them missing")
+    if procedure == "gap":
+        from .gapfill import gap_fill
+
+        filled, spread = gap_fill(model, clips, hidden, samples, seed)
+        if extras is not None:
+            extras["spread"] = spread
+        return filled
     if procedure != "map":
         return sequential_fill(model, clips, hidden, procedure, samples, combine, seed)
     return _map(model, clips, hidden, samples, combine, seed, start, map_config, start_precision)

@@ -22,8 +22,8 @@ from ..errors import GraphMoGlowError, InputFileError
 from ..io.sequence import FALLBACK_FPS, load_sequence, save_sequence, sequence_header
 from ..precision import add_precision_arguments, resolve_precision
 from ..skeleton import Skeleton
-from .chosen import MAP_START
-from .engine import COMBINE, PROCEDURES, reconstruct
+from .chosen import GAP_SAMPLES, MAP_START
+from .engine import COMBINE, FILL_SAMPLES, PROCEDURES, reconstruct
 from .map_config import MapConfig, chosen_map_config, map_field_names
 
 
@@ -75,7 +75,7 @@ class ReconstructConfig:
         procedure: ``auto`` (default: ``map`` where the checkpoint carries its start or `data`
             is given, else ``fill``, said in one line), ``fill``, ``paper`` or ``map``
             (`reconstruction`'s docstring).
-        samples: candidate poses per frame.
+        samples: candidate poses per frame (None: the procedure's, `FILL_SAMPLES` / `chosen.GAP_SAMPLES`).
         combine: ``mean`` or ``best`` of the candidates.
         seed: random seed of the latents and random masks.
         device: ``auto``, ``cpu``, ``cuda`` or ``cuda:N`` (`graphmoglow.train.pick_device`).
@@ -99,7 +99,7 @@ class ReconstructConfig:
     gaps: str | None = None
     missing_from_input: bool = False
     procedure: str = "auto"
-    samples: int = 8
+    samples: int | None = None
     combine: str = "mean"
     seed: int = 0
     device: str = "cpu"
@@ -138,10 +138,18 @@ def _hidden_of(cfg: ReconstructConfig, clips: np.ndarray, skeleton: Skeleton, hi
 
 
 def resolve_procedure(cfg: ReconstructConfig, info: dict) -> str:
-    """``auto`` -> ``map`` where it has a start without refitting (the checkpoint carries one,
-    or `cfg.data` is given), else ``fill`` (said in one line); other values as they are."""
+    """``auto`` -> ``gap`` for a GapFlow; for an autoregressive flow ``map`` where it has a start
+    without refitting (the checkpoint carries one, or `cfg.data` is given), else ``fill`` (said in
+    one line); other values as they are, if the checkpoint's kind runs them."""
     import sys
 
+    gapflow = info.get("kind") == "gapflow"
+    if cfg.procedure == "auto" and gapflow:
+        return "gap"
+    if gapflow != (cfg.procedure == "gap") and cfg.procedure != "auto":
+        raise GraphMoGlowError(f"--procedure {cfg.procedure} needs " + (
+            "an MG/SMG/STMG checkpoint; a GapFlow fills with --procedure gap (or auto)" if gapflow else
+            "a GapFlow checkpoint (graphmoglow train-gap, or the shipped gapflow-bandai2)"))
     if cfg.procedure != "auto":
         return cfg.procedure
     if info.get("map_start") or cfg.data or cfg.map_start == "fill":
@@ -197,12 +205,12 @@ def reconstruct_file(cfg: ReconstructConfig) -> Path:
     holds the hidden-marker error (``hidden_marker_error_cm``)."""
     import json
 
-    from ..checkpoint import load_checkpoint
+    from ..gapflow_io import load_model
     from ..metrics.errors import hidden_marker_error
     from ..train import pick_device
 
     dev = pick_device(cfg.device)
-    model, info = load_checkpoint(cfg.checkpoint, map_location=dev)
+    model, info = load_model(cfg.checkpoint, map_location=dev)
     numeric = resolve_precision(cfg.precision, dev)  # what runs: fp32 or bf16
     model.set_bf16(numeric == "bf16")
     skeleton = Skeleton.from_dict(info["skeleton"])
@@ -215,12 +223,19 @@ def reconstruct_file(cfg: ReconstructConfig) -> Path:
     procedure = resolve_procedure(cfg, info)
     t0 = time.perf_counter()
     work, prop = _to_model_proportions(clips, hidden, take_skel, skeleton, model, info, cfg.input)
-    map_cfg = chosen_map_config(model, info, **parse_map_sets(cfg.map_set), bf16=numeric == "bf16", progress=True)
-    start = precision = None
+    map_cfg = start = precision = None
     if procedure == "map":
+        map_cfg = chosen_map_config(model, info, **parse_map_sets(cfg.map_set), bf16=numeric == "bf16", progress=True)
         start, precision = _map_inputs(cfg, map_cfg, work, hidden, info)
-    out = reconstruct(model, work, hidden, procedure, cfg.samples, cfg.combine, cfg.seed, start, map_cfg,
-                      precision)
+    elif cfg.map_set:
+        raise GraphMoGlowError(f"--map-set acts on --procedure map; this run's procedure is {procedure}")
+    samples = cfg.samples if cfg.samples is not None else (GAP_SAMPLES if procedure == "gap" else FILL_SAMPLES)  # as the engine
+    extras: dict = {}
+    out = reconstruct(model, work, hidden, procedure, samples, cfg.combine, cfg.seed, start, map_cfg,
+                      precision, extras=extras)
+    spread = extras.get("spread")
+    if spread is not None and not prop.identity:
+        spread = spread / prop.scale
     if not prop.identity:  # back to the take's proportions; observed values are the input's, bit for bit
         from ..retarget import from_model
 
@@ -229,7 +244,9 @@ def reconstruct_file(cfg: ReconstructConfig) -> Path:
         out[..., : 3 * skeleton.n_joints] = np.where(pose_hidden, out[..., : 3 * skeleton.n_joints],
                                                     clips[..., : 3 * skeleton.n_joints])
         out[..., 3 * skeleton.n_joints :] = clips[..., 3 * skeleton.n_joints :]
-    extra: dict = {"procedure_run": procedure, "skeleton_of_take": take_skel.name}
+    extra: dict = {"procedure_run": procedure, "samples_run": samples, "skeleton_of_take": take_skel.name}
+    if spread is not None:
+        extra["fill_spread_cm"] = round(float(spread[hidden].mean()), 4)
     if not prop.identity:
         extra["retarget"] = prop.summary()
     if procedure == "map":  # what ran: the --map-set values over the checkpoint's / kind's chosen ones
@@ -252,7 +269,7 @@ def reconstruct_file(cfg: ReconstructConfig) -> Path:
         header["per_joint_error_cm"] = {k: v for k, v in err["per_joint_cm"].items() if v is not None}
     # Every input row is its own seed window.
     save_sequence(cfg.out, out, hidden, np.zeros((n, t_len), bool), np.arange(n), header,
-                  origin=origin, ground_truth=ground_truth, filled=hidden)
+                  origin=origin, ground_truth=ground_truth, filled=hidden, spread=spread)
     if cfg.bvh:
         from ..export import sequence_to_bvh
         from ..io.bvh import write_bvh
@@ -287,7 +304,8 @@ def add_reconstruct_arguments(p: argparse.ArgumentParser) -> None:
                         f"hidden entries that maximise the take's exact likelihood, from --map-start "
                         f"(default {d.procedure})")
     p.add_argument("--samples", type=int, default=d.samples,
-                   help=f"candidate poses per frame (default {d.samples}; 1 = a single sample, {d.samples}x faster)")
+                   help=f"candidate poses per frame, or draws a gap fill averages (default: fill {FILL_SAMPLES}, "
+                        f"gap {GAP_SAMPLES})")
     p.add_argument("--combine", choices=COMBINE, default=d.combine,
                    help=f"with --samples > 1: mean = average of the candidates; best = the candidate that matches "
                         f"the observed markers of the frame best (default {d.combine})")
