@@ -66,8 +66,9 @@ def test_hidden_density_is_the_flow_density_less_the_noise():
     # the same frames through the flow by hand
     xs = (clips - model.mean) / model.std
     seen3 = (~hidden).repeat_interleave(3, -1)
-    v = torch.where(seen3, noise, xs[..., :63])[sel]
-    z, logdet, _ = model.flow(v[None, :, None, :], model.conditioning(clips, hidden)[sel][None])
+    cond = model.conditioning(clips, hidden)[sel]
+    v = torch.where(seen3[sel], noise[sel], xs[..., :63][sel] - model.head(cond))  # the residual from the mean head
+    z, logdet, _ = model.flow(v[None, :, None, :], cond[None])
     flow = (-0.5 * (z[0, :, 0] ** 2 + np.log(2 * np.pi))).sum(-1) + logdet[0]
     gauss = (-0.5 * (noise[sel] ** 2 + np.log(2 * np.pi)) * seen3[sel]).sum(-1)
     log_std = (torch.log(model.std[:63]) * ~seen3[sel]).sum(-1)
@@ -177,3 +178,26 @@ def test_reconstruct_command_fills_with_a_gapflow_and_refuses_other_procedures(t
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "GapFlow fills with --procedure gap" in err[0]
     assert not (tmp_path / "x.npz").exists()
+
+
+def test_bone_fit_sets_the_takes_lengths_and_leaves_observed_values_alone():
+    from graphmoglow.bone_rule import seed_bone_lengths
+    from graphmoglow.reconstruction.bone_fit import fit_bones
+
+    clips = walking_clips(2, 30, np.random.default_rng(2)).astype(np.float32)
+    hidden = np.zeros((2, 30, 21), dtype=bool)
+    hidden[:, 8:20, 18:21] = True  # right arm: UpperArm_R, LowerArm_R, Hand_R
+    noisy = clips.copy()
+    pose = noisy[..., :63].reshape(2, 30, 21, 3)
+    pose[:, 8:20, 18:21] += np.random.default_rng(3).normal(0, 1.5, size=(2, 12, 3, 3))
+    fitted = fit_bones(noisy, hidden, sk.BANDAI21)
+    obs = ~np.repeat(hidden, 3, -1)
+    assert np.array_equal(fitted[..., :63][obs], noisy[..., :63][obs]) and np.array_equal(fitted[..., 63:], noisy[..., 63:])
+    target = seed_bone_lengths(clips, hidden, sk.BANDAI21)
+    parent, child = np.array(sk.BANDAI21.bones).T
+    p = fitted[..., :63].reshape(2, 30, 21, 3)
+    length = np.linalg.norm(p[:, :, child] - p[:, :, parent], axis=-1)
+    arm = [b for b, c in enumerate(child) if c in (18, 19, 20)]
+    assert np.abs(length[:, 8:20][..., arm] - target[:, None, arm]).max() < 0.01  # 10 rounds: to 0.01 cm
+    before = np.linalg.norm(pose[:, :, child] - pose[:, :, parent], axis=-1)
+    assert np.abs(before[:, 8:20][..., arm] - target[:, None, arm]).max() > 0.5  # the noise did stretch them

@@ -54,6 +54,8 @@ class GapTrainConfig:
         time_budget_min: stop after this many minutes (0 = no limit); `--resume` goes on.
         batch_size: windows per step.
         lr: peak learning rate (Adam; 200 warm-up steps, cosine to 5 % at `steps`).
+        mean_weight: weight of the mean head's squared error (per hidden coordinate, standardised
+            units) beside the negative log-likelihood.
         eval_every: steps between validation fills (and checkpoints).
         eval_samples: draws averaged per validation fill.
         seed: run seed (batches, masks, noise, initialisation).
@@ -70,6 +72,7 @@ class GapTrainConfig:
     time_budget_min: float = 0.0
     batch_size: int = 32
     lr: float = 1e-3
+    mean_weight: float = 1.0
     eval_every: int = 500
     eval_samples: int = 8
     seed: int = 0
@@ -102,13 +105,14 @@ def validation_set(data, exclude: str = "", seed: int = 1, every: int = 2) -> li
 
 
 @torch.no_grad()
-def validation_errors(model, settings, samples: int, seed: int = 0) -> dict[str, float]:
-    """Mean hidden-marker error (cm) of the mean of `samples` draws, per setting, and their mean."""
+def validation_errors(model, settings, samples: int, seed: int = 0, estimate: str = "draws") -> dict[str, float]:
+    """Mean hidden-marker error (cm) of the fill (`gapfill.gap_fill`: the mean of `samples` draws,
+    or with ``estimate="head"`` the mean head), per setting, and their mean."""
     from .reconstruction.gapfill import gap_fill
 
     out = {}
     for joints, kind, windows, hidden in settings:
-        filled, _ = gap_fill(model, windows, hidden, samples=samples, seed=seed)
+        filled, _ = gap_fill(model, windows, hidden, samples=samples, seed=seed, estimate=estimate, bones=False)
         d = np.linalg.norm((filled - windows)[..., : model.pose_dim].reshape(*hidden.shape, 3), axis=-1)
         out[f"{joints}/{kind}"] = float(d[hidden].mean())
     out["mean"] = float(np.mean(list(out.values())))
@@ -171,8 +175,8 @@ def train_gap(cfg: GapTrainConfig) -> dict:
         for g in opt.param_groups:
             g["lr"] = cfg.lr * _lr_factor(step, cfg.steps)
         clips, hidden, noise = _batch(windows, train_ids, step, cfg, skeleton)
-        logp, count = model.log_prob_hidden(clips, hidden, noise)
-        loss = -logp.sum() / count.sum()
+        nll, err2 = model.losses(clips, hidden, noise)
+        loss = nll + cfg.mean_weight * err2
         if not torch.isfinite(loss):
             raise GraphMoGlowError(f"train-gap: the loss is {loss.item()} at step {step}; try a lower --lr")
         opt.zero_grad(set_to_none=True)
@@ -196,6 +200,9 @@ def train_gap(cfg: GapTrainConfig) -> dict:
 def _evaluate(model, opt, settings, cfg, run, step, wall_s, meta, loss):
     model.eval()
     errors = validation_errors(model, settings, cfg.eval_samples)
+    if model.head is not None:
+        head = validation_errors(model, settings, cfg.eval_samples, estimate="head")
+        errors["head_mean"] = head["mean"]
     model.train()
     run = {**run, "step": step, "wall_s": wall_s, "evaluated": step}
     line = {"step": step, "loss": loss, "val_error_cm": errors, "wall_s": round(wall_s, 1)}
@@ -228,6 +235,7 @@ def add_train_gap_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--time-budget-min", type=float, default=d.time_budget_min, help="stop after this many minutes (0 = none)")
     p.add_argument("--batch-size", type=int, default=d.batch_size)
     p.add_argument("--lr", type=float, default=d.lr)
+    p.add_argument("--mean-weight", type=float, default=d.mean_weight, help="weight of the mean head's squared error")
     p.add_argument("--eval-every", type=int, default=d.eval_every)
     p.add_argument("--eval-samples", type=int, default=d.eval_samples)
     p.add_argument("--seed", type=int, default=d.seed)

@@ -34,6 +34,9 @@ from .nets.context import TwoSidedContext
 from .skeleton import Skeleton
 
 LOG_2PI = float(np.log(2 * np.pi))
+#: observed coordinates further than this many training standard deviations from the training
+#: mean are clamped there before they condition the flow
+CLAMP_SD = 20.0
 
 
 @dataclass
@@ -46,6 +49,9 @@ class GapFlowConfig:
         steps: K, flow steps.
         hidden: units of the coupling MLPs.
         layers: hidden layers of the coupling MLPs.
+        mean_head: a linear head on the conditioning predicts the hidden coordinates (their
+            conditional mean, trained with a squared-error term beside the likelihood); the flow
+            models the residual from it.
     """
 
     width: int = 256
@@ -53,6 +59,7 @@ class GapFlowConfig:
     steps: int = 8
     hidden: int = 512
     layers: int = 2
+    mean_head: bool = True
 
     @property
     def model(self) -> str:
@@ -129,6 +136,10 @@ class GapFlow(nn.Module):
             raise ValueError(f"mean/std must have {self.pose_dim + 3} entries for skeleton {skeleton.name}")
         self.context = TwoSidedContext(self.pose_dim + m + 3 + 1, config.width, config.dilations, bf16)
         cond_dim = config.width + self.pose_dim + m
+        self.head = nn.Linear(cond_dim, self.pose_dim) if config.mean_head else None
+        if self.head is not None:
+            nn.init.zeros_(self.head.weight)
+            nn.init.zeros_(self.head.bias)
         c1 = self.pose_dim // 2
         self.flow = Glow([FlowStep(1, self.pose_dim, AffineCoupling(
             c1, MLPCoupling(c1, self.pose_dim - c1, cond_dim, config.hidden, config.layers, bf16)))
@@ -162,7 +173,9 @@ class GapFlow(nn.Module):
         observed markers and flags.  `clips` (B, T, 3M + 3) cm (hidden values are ignored, NaN
         allowed), `hidden` (B, T, M) bool."""
         xs, seen3, seen = self._observed(clips, hidden)
-        pose = xs[..., : self.pose_dim] * seen3
+        # clamped: a take far outside the training range (another skeleton's hips, say) gives a
+        # far-off but finite fill instead of overflowing the networks
+        pose = (xs[..., : self.pose_dim] * seen3).clamp(-CLAMP_SD, CLAMP_SD)
         inside = torch.ones_like(seen[..., :1])
         ctx = self.context(torch.cat([pose, seen, xs[..., self.pose_dim :], inside], dim=-1))
         return torch.cat([ctx, pose, seen], dim=-1)
@@ -170,25 +183,44 @@ class GapFlow(nn.Module):
     def _hidden_frames(self, hidden: torch.Tensor) -> torch.Tensor:
         return hidden.any(dim=-1)
 
+    def _centre(self, cond: torch.Tensor) -> torch.Tensor:
+        """The mean head's prediction (standardised units), or 0 without a head."""
+        if self.head is None:
+            return torch.zeros(*cond.shape[:-1], self.pose_dim, dtype=cond.dtype, device=cond.device)
+        return self.head(cond)
+
+    def losses(self, clips: torch.Tensor, hidden: torch.Tensor,
+               noise: Optional[torch.Tensor] = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Training's two terms, per hidden coordinate: the negative log-likelihood (nats, cm space)
+        and the mean head's squared error (standardised units; 0 without a head)."""
+        logp, count, err2 = self._log_prob(clips, hidden, noise)
+        return -logp.sum() / count.sum(), err2.sum() / count.sum()
+
     def log_prob_hidden(self, clips: torch.Tensor, hidden: torch.Tensor,
                         noise: Optional[torch.Tensor] = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Log density (nats, cm space) of the hidden coordinates of every frame with one, given the
         rest; (F,) per such frame, frames in (batch, time) order, and (F,) their hidden coordinate
         counts.  `noise` (B, T, 3M): the standard normal values standing in for the observed
         coordinates (drawn here if None)."""
+        logp, count, _ = self._log_prob(clips, hidden, noise)
+        return logp, count
+
+    def _log_prob(self, clips, hidden, noise):
         xs, seen3, _ = self._observed(clips, hidden)
         cond = self.conditioning(clips, hidden)
         pose = xs[..., : self.pose_dim]
         if noise is None:
             noise = torch.randn_like(pose)
-        v = torch.where(seen3 > 0, noise.to(pose.dtype), pose)
         sel = self._hidden_frames(hidden)
-        v, cond, seen3, eps = v[sel], cond[sel], seen3[sel], noise.to(pose.dtype)[sel]
+        pose, cond, seen3, eps = pose[sel], cond[sel], seen3[sel], noise.to(pose.dtype)[sel]
+        resid = pose - self._centre(cond)  # a shift given the conditioning: log-det 0
+        v = torch.where(seen3 > 0, eps, resid)
         z, logdet, _ = self.flow(v[None, :, None, :], cond[None])
         logp = gaussian_log_prob(z)[0] + logdet[0]
         noise_logp = (-0.5 * (eps * eps + LOG_2PI) * seen3).sum(-1)
         log_std = (torch.log(self.std[: self.pose_dim]) * (1 - seen3)).sum(-1)
-        return logp - noise_logp - log_std, (1 - seen3).sum(-1)
+        err2 = (resid * resid * (1 - seen3)).sum(-1) if self.head is not None else torch.zeros_like(logp)
+        return logp - noise_logp - log_std, (1 - seen3).sum(-1), err2
 
     @torch.no_grad()
     def sample_hidden(self, clips: torch.Tensor, hidden: torch.Tensor, samples: int,
@@ -216,12 +248,27 @@ class GapFlow(nn.Module):
             v, _, _ = self.flow.inverse(z[:, a : a + per, None, :], c)
             out.append(v[..., 0, :])
         v = torch.cat(out, dim=1) if out else z
+        v = v + self._centre(cond_sel)[None]
         pose_cm = v * self.std[: self.pose_dim] + self.mean[: self.pose_dim]
         draws = torch.nan_to_num(clips.to(self.mean.dtype))[None].repeat(samples, 1, 1, 1)
         hidden3 = hidden.repeat_interleave(3, dim=-1)[sel][None]
         part = draws[:, sel][..., : self.pose_dim]
         draws[:, sel, : self.pose_dim] = torch.where(hidden3, pose_cm, part)
         return draws
+
+
+    @torch.no_grad()
+    def predict_mean(self, clips: torch.Tensor, hidden: torch.Tensor) -> torch.Tensor:
+        """(B, T, 3M + 3) cm: the input with every hidden coordinate set to the mean head's
+        prediction (needs ``mean_head``)."""
+        if self.head is None:
+            raise ValueError("this GapFlow has no mean head")
+        cond = self.conditioning(clips, hidden)
+        pred = self._centre(cond) * self.std[: self.pose_dim] + self.mean[: self.pose_dim]
+        out = torch.nan_to_num(clips.to(self.mean.dtype)).clone()
+        hidden3 = hidden.repeat_interleave(3, dim=-1)
+        out[..., : self.pose_dim] = torch.where(hidden3, pred, out[..., : self.pose_dim])
+        return out
 
 
 def build_gapflow(config: GapFlowConfig, skeleton: Skeleton, mean, std, bf16: bool = False) -> GapFlow:

@@ -46,7 +46,8 @@ def _model_from(ckpt: dict, path: Path) -> GapFlow:
     if not is_gapflow(ckpt):
         raise InputFileError(path, "is a checkpoint of an autoregressive model (MG/SMG/STMG), not a GapFlow")
     try:
-        model = build_gapflow(GapFlowConfig.from_dict(ckpt["gapflow_config"]), Skeleton.from_dict(ckpt["skeleton"]),
+        config = {"mean_head": False, **ckpt["gapflow_config"]}  # files written before the head existed have none
+        model = build_gapflow(GapFlowConfig.from_dict(config), Skeleton.from_dict(ckpt["skeleton"]),
                               np.asarray(ckpt["mean"], dtype=np.float64), np.asarray(ckpt["std"], dtype=np.float64))
         model.load_state_dict({k: (v.float() if v.is_floating_point() else v) for k, v in ckpt["model"].items()})
     except (KeyError, RuntimeError, TypeError, ValueError, AttributeError) as e:

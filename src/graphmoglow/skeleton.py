@@ -212,6 +212,30 @@ _NAMINGS: dict[str, tuple[tuple[str, ...], ...]] = {
 }
 
 
+#: Other skeletons' joints by *role* in a preset's layout: the joint of another capture setup that
+#: sits where the preset's joint sits (Bandai's Shoulder_L is the clavicle's root, its UpperArm_L
+#: the shoulder, ...).  `for_source` tries them after the preset's own namings, so that a model of
+#: that preset reads such a take directly (`reconstruct`); `detect` never uses them, so `prepare`
+#: maps each skeleton to its own preset as before.
+_ROLE_NAMINGS: dict[str, tuple[tuple[str, ...], ...]] = {
+    "bandai21": (
+        # CMU, cgspeed BVH release
+        ("Hips", "LeftHip", "LeftKnee", "LeftAnkle", "LeftToe", "RightHip", "RightKnee", "RightAnkle", "RightToe",
+         "Chest", "Chest2", "Neck", "Head", "LeftCollar", "LeftShoulder", "LeftElbow", "LeftWrist",
+         "RightCollar", "RightShoulder", "RightElbow", "RightWrist"),
+        # CMU, BVH converted from the ASF/AMC originals
+        ("root", "lfemur", "ltibia", "lfoot", "ltoes", "rfemur", "rtibia", "rfoot", "rtoes", "upperback",
+         "thorax", "upperneck", "head", "lclavicle", "lhumerus", "lradius", "lwrist", "rclavicle", "rhumerus",
+         "rradius", "rwrist"),
+        # iClone / Character Creator
+        ("CC_Base_Hip", "CC_Base_L_Thigh", "CC_Base_L_Calf", "CC_Base_L_Foot", "CC_Base_L_ToeBase", "CC_Base_R_Thigh",
+         "CC_Base_R_Calf", "CC_Base_R_Foot", "CC_Base_R_ToeBase", "CC_Base_Spine01", "CC_Base_Spine02",
+         "CC_Base_NeckTwist02", "CC_Base_Head", "CC_Base_L_Clavicle", "CC_Base_L_Upperarm", "CC_Base_L_Forearm",
+         "CC_Base_L_Hand", "CC_Base_R_Clavicle", "CC_Base_R_Upperarm", "CC_Base_R_Forearm", "CC_Base_R_Hand"),
+    ),
+}
+
+
 def get(name: str) -> Skeleton:
     """A preset by name."""
     try:
@@ -221,14 +245,15 @@ def get(name: str) -> Skeleton:
 
 
 def for_source(name: str, joint_names: Iterable[str]) -> Skeleton:
-    """Preset `name` with `source_names` set to the naming that `joint_names` uses.
+    """Preset `name` with `source_names` set to the naming that `joint_names` uses: one of the
+    preset's own, else another skeleton's joints by role (`_ROLE_NAMINGS`).
 
     Raises an error listing the joints that were expected and not found.
     """
     present = set(joint_names)
     base = get(name)
     best_missing: list[str] | None = None
-    for naming in _NAMINGS[name]:
+    for naming in (*_NAMINGS[name], *_ROLE_NAMINGS.get(name, ())):
         missing = [n for n in naming if n not in present]
         if not missing:
             if naming == base.names:

@@ -42,6 +42,9 @@ GAP_SAMPLES = 16
 #: Whether a GapFlow fill is fitted to the take's bone lengths afterwards (`bone_fit.fit_bones`).
 # provisional (round 9): set before the validation study experiments/choose_gap.py ran
 GAP_BONE_FIT = False
+#: What a GapFlow with a mean head fills with: ``draws`` (their mean) or ``head`` (`gapfill.gap_fill`).
+# provisional (round 9): set before the validation study experiments/choose_gap.py ran
+GAP_ESTIMATE = "draws"
 
 #: What a kind without a chosen setting gets: no steps (`map` returns its start).
 NOT_CHOSEN = {"steps": 0}

@@ -19,15 +19,21 @@ import torch
 
 
 def gap_fill(model, clips: np.ndarray, hidden: np.ndarray, samples: int = 16, seed: int = 0,
-             temperature: float = 1.0, bones: bool | None = None,
+             temperature: float = 1.0, bones: bool | None = None, estimate: str | None = None,
              chunk_frames: int = 2048) -> tuple[np.ndarray, np.ndarray]:
     """(filled (N, T, D) float32 cm, spread (N, T, M) float32 cm, 0 where observed) for takes
     `clips` (N, T, D) and `hidden` (N, T, M) (True = hidden; hidden values may be NaN).
     `temperature` scales the latents (0: the one fill of z = 0); `bones`: fit the filled
-    joints to the take's bone lengths afterwards (`bone_fit.fit_bones`; None: `chosen.GAP_BONE_FIT`)."""
-    from .chosen import GAP_BONE_FIT
+    joints to the take's bone lengths afterwards (`bone_fit.fit_bones`; None: `chosen.GAP_BONE_FIT`).
+    `estimate`: ``draws`` (the mean of the draws) or ``head`` (the model's mean head; the spread is
+    still the draws' around it); None: `chosen.GAP_ESTIMATE` where the model has a head."""
+    from .chosen import GAP_BONE_FIT, GAP_ESTIMATE
 
     bones = GAP_BONE_FIT if bones is None else bones
+    if estimate is None:
+        estimate = GAP_ESTIMATE if getattr(model, "head", None) is not None else "draws"
+    if estimate not in ("draws", "head"):
+        raise ValueError(f"estimate must be draws or head, not {estimate!r}")
     clips = np.asarray(clips, dtype=np.float32)
     hidden = np.asarray(hidden, dtype=bool)
     out = clips.copy()
@@ -56,7 +62,11 @@ def gap_fill(model, clips: np.ndarray, hidden: np.ndarray, samples: int = 16, se
                                         torch.from_numpy(hidden[i : i + 1, lo:hi]).to(device), samples,
                                         z=z[:, offset[a] : offset[b]],
                                         frames=torch.from_numpy(draw).to(device)).cpu().numpy()[:, 0, inner, :p]
-            mean = draws.mean(0)
+            if estimate == "head":
+                mean = model.predict_mean(torch.from_numpy(np.nan_to_num(clips[i : i + 1, lo:hi])).to(device),
+                                          torch.from_numpy(hidden[i : i + 1, lo:hi]).to(device)).cpu().numpy()[0, inner, :p]
+            else:
+                mean = draws.mean(0)
             h3 = np.repeat(hidden[i, a:b], 3, axis=-1)
             seg = out[i, a:b, :p]
             seg[h3] = mean[h3]

@@ -29,8 +29,9 @@ from .map_config import MapConfig, chosen_map_config, map_field_names
 
 def read_input(path: str | Path, skeleton: Skeleton, fps: float) -> tuple[np.ndarray, np.ndarray, dict, Skeleton]:
     """clips (N, T, D), origin (N, 3), the input's header and the take's skeleton from a .npz
-    or .bvh file.  A BVH may be of any preset skeleton (`skeleton.PRESETS`: its 21 joints are
-    matched to the model's by role); a model without a preset skeleton reads its own only."""
+    or .bvh file.  A BVH is read in the model's preset with the take's joints matched by role
+    (`skeleton.for_source`: CMU, iClone takes for a Bandai model), else as whichever preset it is
+    (`skeleton.PRESETS`); a model without a preset skeleton reads its own only."""
     path = Path(path)
     if path.suffix.lower() == ".bvh":
         # The same reader, joint selection, unit detection and features as `graphmoglow prepare`.
@@ -39,7 +40,10 @@ def read_input(path: str | Path, skeleton: Skeleton, fps: float) -> tuple[np.nda
 
         if skeleton.name not in sk.PRESETS:
             raise InputFileError(path, f"BVH input needs a preset skeleton; the model's is {skeleton.name!r}")
-        (clip,) = read_clips(path, PrepareConfig(sources=[str(path)], out="", skeleton="auto", fps=fps))
+        try:  # the model's own preset, its joints matched by role where the take is of another skeleton
+            (clip,) = read_clips(path, PrepareConfig(sources=[str(path)], out="", skeleton=skeleton.name, fps=fps))
+        except GraphMoGlowError:
+            (clip,) = read_clips(path, PrepareConfig(sources=[str(path)], out="", skeleton="auto", fps=fps))
         return clip.features[None], clip.origin[None], {"source": "bvh", "fps": fps}, clip.skeleton
     seq = load_sequence(path)
     return seq.clips, seq.origin, seq.header, skeleton
@@ -189,7 +193,7 @@ def _to_model_proportions(clips: np.ndarray, hidden: np.ndarray, take_skel: Skel
     """The take in the model's proportions (`retarget`), and what brings a fill back."""
     from .. import retarget
 
-    same = take_skel.name == skeleton.name
+    same = take_skel.name == skeleton.name and take_skel.source_names in (None, skeleton.source_names, skeleton.names)
     reference = retarget.reference_bones_of(model, info, estimate=not same)
     if reference is None:  # the model's own skeleton and no stored lengths to compare with
         return clips, retarget.Proportions(1.0, np.zeros(0), np.zeros(0))
