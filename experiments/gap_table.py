@@ -46,6 +46,9 @@ from graphmoglow.reconstruction import (MAP_START, chosen_map_config, fill_start
 JOINTS = ("right_arm", "left_leg", "right_arm+left_leg", "random4")
 KINDS = ("paper", "gap0.25", "gap0.5", "gap1", "gap2", "random:0.02:10")
 BASELINE_METHODS = ("linear", "cubic", "pca", "gaussian", "st_gaussian", "joint_gaussian", "td_pca")
+#: every non-learned fill a row's best classical baseline is taken from (the capture-software
+#: fills come from experiments/practice_fills_table.py runs merged with ``--show``)
+CLASSICAL = BASELINE_METHODS + ("quintic", "pattern", "rigid")
 
 
 def score(filled: np.ndarray, truth: np.ndarray, hidden: np.ndarray, skel, fps: float) -> dict:
@@ -78,11 +81,12 @@ def render(meta: dict) -> str:
         out.append(f"| {j}, {k} | " + " | ".join(txt) + " |")
     map_models = [(m, mdl) for m, mdl in cols if m in ("map", "gap")]
     if map_models:
-        out += ["", "`map` / `gap` / the best classical baseline of the row (" + ", ".join(BASELINE_METHODS) + "); target <= 0.7.", "",
+        present = [b for b in CLASSICAL if any(m == b for m, _ in cols)]
+        out += ["", "`map` / `gap` / the best classical baseline of the row (" + ", ".join(present) + "); target <= 0.7.", "",
                 "| setting | best classical | " + " | ".join(f"{m} {x.upper()}" for m, x in map_models) + " |",
                 "|---|---|" + "---|" * len(map_models)]
         for j, k in settings:
-            classical = [(cell[(j, k, b, None)]["error_cm"], b) for b in BASELINE_METHODS if (j, k, b, None) in cell]
+            classical = [(cell[(j, k, b, None)]["error_cm"], b) for b in CLASSICAL if (j, k, b, None) in cell]
             if not classical:
                 continue
             best, name = min(classical)

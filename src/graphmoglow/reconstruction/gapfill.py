@@ -20,13 +20,14 @@ import torch
 
 def gap_fill(model, clips: np.ndarray, hidden: np.ndarray, samples: int = 16, seed: int = 0,
              temperature: float = 1.0, bones: bool | None = None, estimate: str | None = None,
-             chunk_frames: int = 2048) -> tuple[np.ndarray, np.ndarray]:
+             chunk_frames: int = 2048, batch: int = 64) -> tuple[np.ndarray, np.ndarray]:
     """(filled (N, T, D) float32 cm, spread (N, T, M) float32 cm, 0 where observed) for takes
     `clips` (N, T, D) and `hidden` (N, T, M) (True = hidden; hidden values may be NaN).
     `temperature` scales the latents (0: the one fill of z = 0); `bones`: fit the filled
     joints to the take's bone lengths afterwards (`bone_fit.fit_bones`; None: `chosen.GAP_BONE_FIT`).
     `estimate`: ``draws`` (the mean of the draws) or ``head`` (the model's mean head; the spread is
-    still the draws' around it); None: `chosen.GAP_ESTIMATE` where the model has a head."""
+    still the draws' around it); None: `chosen.GAP_ESTIMATE` where the model has a head.  Takes
+    are filled `batch` at a time."""
     from .chosen import GAP_BONE_FIT, GAP_ESTIMATE
 
     bones = GAP_BONE_FIT if bones is None else bones
@@ -44,34 +45,35 @@ def gap_fill(model, clips: np.ndarray, hidden: np.ndarray, samples: int = 16, se
     n_take, t_len = hidden.shape[:2]
     step = max(1, chunk_frames - 2 * margin)
     p = model.pose_dim
+    zs, offsets = [], []  # every take's latents drawn at once, in take order: chunking changes nothing
     for i in range(n_take):
         frames = hidden[i].any(-1)
-        if not frames.any():
-            continue
-        z = torch.randn((samples, int(frames.sum()), p), generator=gen) * temperature
-        offset = np.concatenate([[0], np.cumsum(frames)])
-        for a in range(0, t_len, step):
-            b = min(t_len, a + step)
-            if not frames[a:b].any():
-                continue
-            lo, hi = max(0, a - margin), min(t_len, b + margin)
-            inner = slice(a - lo, b - lo)
-            draw = np.zeros((1, hi - lo), dtype=bool)
-            draw[0, inner] = True  # the margins only condition; [a, b) is drawn here
-            draws = model.sample_hidden(torch.from_numpy(np.nan_to_num(clips[i : i + 1, lo:hi])).to(device),
-                                        torch.from_numpy(hidden[i : i + 1, lo:hi]).to(device), samples,
-                                        z=z[:, offset[a] : offset[b]],
-                                        frames=torch.from_numpy(draw).to(device)).cpu().numpy()[:, 0, inner, :p]
+        zs.append(torch.randn((samples, int(frames.sum()), p), generator=gen) * temperature)
+        offsets.append(np.concatenate([[0], np.cumsum(frames)]))
+    for a in range(0, t_len, step):
+        b = min(t_len, a + step)
+        lo, hi = max(0, a - margin), min(t_len, b + margin)
+        inner = slice(a - lo, b - lo)
+        takes = [i for i in range(n_take) if hidden[i, a:b].any()]
+        for g in range(0, len(takes), batch):
+            group = takes[g : g + batch]
+            x = torch.from_numpy(np.nan_to_num(clips[group, lo:hi])).to(device)
+            h = torch.from_numpy(hidden[group, lo:hi]).to(device)
+            draw = torch.zeros(h.shape[:2], dtype=torch.bool, device=device)
+            draw[:, inner] = True  # the margins only condition; [a, b) is drawn here
+            z = torch.cat([zs[i][:, offsets[i][a] : offsets[i][b]] for i in group], dim=1)
+            draws = model.sample_hidden(x, h, samples, z=z, frames=draw).cpu().numpy()[:, :, inner, :p]
             if estimate == "head":
-                mean = model.predict_mean(torch.from_numpy(np.nan_to_num(clips[i : i + 1, lo:hi])).to(device),
-                                          torch.from_numpy(hidden[i : i + 1, lo:hi]).to(device)).cpu().numpy()[0, inner, :p]
+                mean = model.predict_mean(x, h).cpu().numpy()[:, inner, :p]
             else:
                 mean = draws.mean(0)
-            h3 = np.repeat(hidden[i, a:b], 3, axis=-1)
-            seg = out[i, a:b, :p]
+            hid = hidden[group, a:b]
+            h3 = np.repeat(hid, 3, axis=-1)
+            seg = out[group, a:b, :p]
             seg[h3] = mean[h3]
-            dev = (draws - mean[None]).reshape(samples, b - a, -1, 3)
-            spread[i, a:b] = np.where(hidden[i, a:b], np.sqrt((dev ** 2).sum(-1).mean(0)), 0.0)
+            out[group, a:b, :p] = seg
+            dev = (draws - mean[None]).reshape(samples, len(group), b - a, -1, 3)
+            spread[group, a:b] = np.where(hid, np.sqrt((dev ** 2).sum(-1).mean(0)), 0.0)
     if bones:
         from .bone_fit import fit_bones
 

@@ -1,0 +1,85 @@
+"""Fill speed on a take and on a split: the GapFlow (``gap``) beside the joint Gaussian and ``map``.
+
+    python benchmarks/bench_fill.py --data prepared/bandai --gapflow gapflow-bandai2 --map mg-bandai2
+
+Two workloads, the ones issue 21 names: (1) one 15-s take (300 frames at 20 fps, consecutive test
+windows joined) with three 1-s gaps of the right arm (frames 40-60, 140-160, 240-260); (2) the
+test split's windows, paper protocol, right arm (`masks.protocol_mask`, seed 2).  Each method
+fills both in this process, on the same inputs, with the threads torch has (set OMP_NUM_THREADS);
+compare them as ratios.  ``map`` runs with its checkpoint's chosen settings from the start the
+checkpoint carries (`--map-workers` side by side); ``--map none`` leaves it out (minutes).
+Printed: seconds and hidden-marker error per method and workload; the last line is JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+import torch
+
+from graphmoglow.data import load_prepared
+from graphmoglow.gapflow_io import load_model
+from graphmoglow.masks import protocol_mask
+from graphmoglow.metrics.errors import hidden_marker_error
+from graphmoglow.precision import cpu_name
+from graphmoglow.reconstruction import reconstruct
+from graphmoglow.reconstruction.map_config import chosen_map_config
+from graphmoglow.reconstruction.starts import baseline_from_arrays, fill_start
+
+
+def _carried_filler(info):
+    arrays = {k: np.asarray(v.cpu().numpy() if hasattr(v, "cpu") else v) for k, v in info["map_start"]["arrays"].items()}
+    return baseline_from_arrays(info["map_start"]["name"], arrays)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--data", required=True)
+    p.add_argument("--gapflow", default="gapflow-bandai2")
+    p.add_argument("--map", default="mg-bandai2", help="an MG/STMG checkpoint carrying its start, or none")
+    p.add_argument("--map-workers", type=int, default=2)
+    p.add_argument("--windows", type=int, default=0, help="use only the first N test windows (0 = all)")
+    a = p.parse_args()
+    data = load_prepared(a.data)
+    skel = data.skeleton
+    test = data.windows("test").astype(np.float32)
+    if a.windows:
+        test = test[: a.windows]
+    take = np.concatenate([test[i] for i in range(0, 8, 2)])[None, :300]  # 4 x 80 frames, cut to 300
+    take_hidden = np.zeros((1, take.shape[1], skel.n_joints), dtype=bool)
+    arm = list(skel.groups["right_arm"])
+    for a0 in (40, 140, 240):
+        take_hidden[0, a0 : a0 + 20, arm] = True
+    split_hidden = protocol_mask("right_arm", skel, len(test), test.shape[1], 10, "paper", data.fps, 2)
+    workloads = {"take_15s": (take, take_hidden), f"test_{len(test)}_windows": (test, split_hidden)}
+    gap, _ = load_model(a.gapflow)
+    methods = {"gap": lambda x, h: reconstruct(gap, x, h, "gap", seed=0)}
+    if a.map != "none":
+        mg, info = load_model(a.map)
+        cfg = chosen_map_config(mg, info, workers=a.map_workers)
+        filler = _carried_filler(info)
+        methods["joint_gaussian"] = lambda x, h: filler.fill(x, h)
+
+        def run_map(x, h):
+            metric = cfg.anchor_metric if cfg.uses_precision else None
+            start, precision = fill_start(filler, x, h, metric)
+            return reconstruct(mg, x, h, "map", start=start, map_config=cfg, start_precision=precision)
+
+        methods["map"] = run_map
+    rows = []
+    for wl, (x, h) in workloads.items():
+        for name, fill in methods.items():
+            t0 = time.perf_counter()
+            out = fill(x, h)
+            s = time.perf_counter() - t0
+            err = hidden_marker_error(out, x, h, skel)["mean_cm"]
+            rows.append({"workload": wl, "method": name, "seconds": round(s, 2), "error_cm": round(err, 4)})
+            print(f"{wl:22s} {name:15s} {s:8.2f} s  error {err:.3f} cm", flush=True)
+    print(json.dumps({"cpu": cpu_name(), "torch_threads": torch.get_num_threads(), "rows": rows}))
+
+
+if __name__ == "__main__":
+    main()
