@@ -499,3 +499,15 @@ def test_fit_baseline_is_the_one_rule(rng):
     vmask[:, 5:9, 2] = True
     grid = fit_baseline("st_gaussian", train, {}, val, vmask)  # {}: the grid, chosen on validation
     assert len(grid.validation) == 30 and grid.half_width in (0, 1, 2, 4, 8)
+
+
+def test_joint_gaussian_dense_fill_is_its_sparse_fill(rng):
+    """`fill_dense` (one dense field per take length, GapFlow's base) gives the sparse solve's mode."""
+    train, test = ar1_clips(rng, 20, 200, 0.6), ar1_clips(rng, 3, 12, 0.6)
+    mask = np.zeros((3, 12, M), bool)
+    mask[0, 0:3, 1] = mask[0, 5:8, 0] = mask[1, 4:9, :2] = True  # take 2: nothing hidden
+    filler = make_filler("joint_gaussian", half_width=2, ridge_cm2=0.5).fit(train)
+    dense = filler.fill_dense(test, mask)
+    np.testing.assert_allclose(dense, filler.fill(test, mask), rtol=0, atol=1e-9)
+    obs = ~np.repeat(mask, 3, axis=-1)
+    assert np.array_equal(dense[..., : 3 * M][obs], test[..., : 3 * M][obs]) and np.array_equal(dense[2], test[2])

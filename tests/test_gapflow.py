@@ -201,3 +201,23 @@ def test_bone_fit_sets_the_takes_lengths_and_leaves_observed_values_alone():
     assert np.abs(length[:, 8:20][..., arm] - target[:, None, arm]).max() < 0.01  # 10 rounds: to 0.01 cm
     before = np.linalg.norm(pose[:, :, child] - pose[:, :, parent], axis=-1)
     assert np.abs(before[:, 8:20][..., arm] - target[:, None, arm]).max() > 0.5  # the noise did stretch them
+
+
+def test_a_gapflow_on_the_joint_gaussian_starts_at_its_base_and_keeps_it_when_saved(tmp_path):
+    from graphmoglow.gapflow_io import attach_base, load_gapflow, save_gapflow
+    from graphmoglow.reconstruction.baselines import make_filler
+
+    data = walking_clips(6, 24, np.random.default_rng(5)).astype(np.float32)
+    flat = data.reshape(-1, data.shape[-1])
+    cfg = GapFlowConfig(**{**TINY.to_dict(), "base": "joint_gaussian"})
+    model = build_gapflow(cfg, sk.BANDAI21, flat.mean(0), flat.std(0) + 1e-3).eval()
+    filler = make_filler("joint_gaussian", half_width=2, ridge_cm2=1.0).fit(list(data[:4]))
+    attach_base(model, {"name": "joint_gaussian", "arrays": filler.to_arrays(compact=True)})
+    hidden = np.zeros((2, 24, 21), dtype=bool)
+    hidden[:, 6:14, 18:21] = True
+    take = data[4:]
+    fill, _ = gap_fill(model, take, hidden, samples=2, estimate="head")  # the head starts at zero
+    np.testing.assert_allclose(fill, model.base_filler.fill(take, hidden), atol=1e-3)
+    save_gapflow(tmp_path / "g.pt", model, {"step": 0})
+    again, _ = load_gapflow(tmp_path / "g.pt")
+    assert np.array_equal(gap_fill(again, take, hidden, samples=2, estimate="head")[0], fill)

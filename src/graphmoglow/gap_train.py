@@ -38,6 +38,10 @@ from .gapflow import GapFlowConfig, build_gapflow
 from .gapflow_io import load_gapflow_run, save_gapflow
 from .masks import protocol_mask, training_mask
 from .precision import add_precision_arguments, cpu_name, resolve_precision
+from .reconstruction.chosen import MAP_START
+
+#: a GapFlow's base name -> the baseline fitted for it (`starts.parse_start` syntax)
+BASES = {"joint_gaussian": MAP_START}
 
 #: the validation settings a run is scored and selected on: (joints, mask kind)
 EVAL_SETTINGS = tuple((j, k) for k in ("paper", "gap1") for j in ("right_arm", "left_leg", "right_arm+left_leg", "random4"))
@@ -119,7 +123,7 @@ def validation_errors(model, settings, samples: int, seed: int = 0, estimate: st
     return out
 
 
-def _batch(windows, train_ids: np.ndarray, step: int, cfg: GapTrainConfig, skeleton):
+def _batch(windows, train_ids: np.ndarray, step: int, cfg: GapTrainConfig, skeleton, model=None):
     rng = np.random.default_rng([cfg.seed, step])
     idx = train_ids[rng.choice(len(train_ids), size=cfg.batch_size, replace=False)]
     aug = SimpleNamespace(mirror=True, reverse=True, noise_cm=0.0, seed=cfg.seed)
@@ -127,7 +131,12 @@ def _batch(windows, train_ids: np.ndarray, step: int, cfg: GapTrainConfig, skele
     hidden = np.stack([training_mask(np.random.default_rng([cfg.seed, step, b, 7]), clips.shape[1], skeleton)
                        for b in range(len(idx))])
     noise = rng.standard_normal((len(idx), clips.shape[1], skeleton.pose_dim)).astype(np.float32)
-    return torch.from_numpy(clips), torch.from_numpy(hidden), torch.from_numpy(noise)
+    base = None
+    if model is not None and model.config.base != "none":
+        from .reconstruction.gapfill import base_fill
+
+        base = torch.from_numpy(base_fill(model, clips, hidden))
+    return torch.from_numpy(clips), torch.from_numpy(hidden), torch.from_numpy(noise), base
 
 
 def _setup(cfg: GapTrainConfig, data, bf16: bool):
@@ -142,6 +151,15 @@ def _setup(cfg: GapTrainConfig, data, bf16: bool):
         print(f"train-gap: no {out / 'last.pt'} to resume; starting", flush=True)
     torch.manual_seed(cfg.seed)
     model = build_gapflow(GapFlowConfig.from_dict(cfg.model), data.skeleton, data.mean, data.std, bf16=bf16)
+    if model.config.base != "none":  # fitted on the run's own training clips
+        from .gapflow_io import attach_base
+        from .reconstruction.starts import fit_baseline, parse_start
+
+        s = data.split("train")
+        keep = _kept([str(n) for n in s["clip_names"]], cfg.exclude)
+        name, kw = parse_start(BASES[model.config.base])
+        filler = fit_baseline(name, [c for c, k in zip(data.clips("train"), keep) if k], kw)
+        attach_base(model, {"name": name, "arrays": filler.to_arrays(compact=True)})
     return model, torch.optim.Adam(model.parameters(), lr=cfg.lr), {"step": 0, "best": float("inf"), "wall_s": 0.0}
 
 
@@ -174,8 +192,8 @@ def train_gap(cfg: GapTrainConfig) -> dict:
             break
         for g in opt.param_groups:
             g["lr"] = cfg.lr * _lr_factor(step, cfg.steps)
-        clips, hidden, noise = _batch(windows, train_ids, step, cfg, skeleton)
-        nll, err2 = model.losses(clips, hidden, noise)
+        clips, hidden, noise, base = _batch(windows, train_ids, step, cfg, skeleton, model)
+        nll, err2 = model.losses(clips, hidden, noise, base)
         loss = nll + cfg.mean_weight * err2
         if not torch.isfinite(loss):
             raise GraphMoGlowError(f"train-gap: the loss is {loss.item()} at step {step}; try a lower --lr")

@@ -52,6 +52,9 @@ class GapFlowConfig:
         mean_head: a linear head on the conditioning predicts the hidden coordinates (their
             conditional mean, trained with a squared-error term beside the likelihood); the flow
             models the residual from it.
+        base: ``none``, or ``joint_gaussian``: the joint Gaussian's fill of the hidden markers is
+            an input (in place of 0) and the centre the head corrects, so the flow models what
+            the linear fill gets wrong; the fitted Gaussian travels in the checkpoint.
     """
 
     width: int = 256
@@ -60,6 +63,7 @@ class GapFlowConfig:
     hidden: int = 512
     layers: int = 2
     mean_head: bool = True
+    base: str = "none"
 
     @property
     def model(self) -> str:
@@ -162,20 +166,29 @@ class GapFlow(nn.Module):
         return self.context.receptive_field
 
     def _observed(self, clips: torch.Tensor, hidden: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(standardised pose with hidden coordinates at 0, per-coordinate observed flags, per-joint flags)."""
+        """(standardised take, per-coordinate observed flags, per-joint flags)."""
         xs = (torch.nan_to_num(clips.to(self.mean.dtype)) - self.mean) / self.std
         seen = (~hidden).to(xs.dtype)
         seen3 = seen.repeat_interleave(3, dim=-1)
         return xs, seen3, seen
 
-    def conditioning(self, clips: torch.Tensor, hidden: torch.Tensor) -> torch.Tensor:
+    def _base(self, base: Optional[torch.Tensor], like: torch.Tensor) -> torch.Tensor:
+        """The base fill, standardised pose (B, T, 3M): the given one, or 0 (the mean pose)."""
+        if self.config.base == "none":
+            return torch.zeros_like(like[..., : self.pose_dim])
+        if base is None:
+            raise ValueError(f"this GapFlow needs its base fill ({self.config.base}) as `base`")
+        return ((base.to(self.mean.dtype) - self.mean) / self.std)[..., : self.pose_dim]
+
+    def conditioning(self, clips: torch.Tensor, hidden: torch.Tensor, base: Optional[torch.Tensor] = None) -> torch.Tensor:
         """(B, T, P) per-frame conditioning of the flow: the two-sided context and the frame's own
         observed markers and flags.  `clips` (B, T, 3M + 3) cm (hidden values are ignored, NaN
-        allowed), `hidden` (B, T, M) bool."""
+        allowed), `hidden` (B, T, M) bool, `base` (B, T, 3M + 3) cm the base fill (``config.base``)."""
         xs, seen3, seen = self._observed(clips, hidden)
+        filled = torch.where(seen3 > 0, xs[..., : self.pose_dim], self._base(base, xs))
         # clamped: a take far outside the training range (another skeleton's hips, say) gives a
         # far-off but finite fill instead of overflowing the networks
-        pose = (xs[..., : self.pose_dim] * seen3).clamp(-CLAMP_SD, CLAMP_SD)
+        pose = filled.clamp(-CLAMP_SD, CLAMP_SD)
         inside = torch.ones_like(seen[..., :1])
         ctx = self.context(torch.cat([pose, seen, xs[..., self.pose_dim :], inside], dim=-1))
         return torch.cat([ctx, pose, seen], dim=-1)
@@ -183,37 +196,39 @@ class GapFlow(nn.Module):
     def _hidden_frames(self, hidden: torch.Tensor) -> torch.Tensor:
         return hidden.any(dim=-1)
 
-    def _centre(self, cond: torch.Tensor) -> torch.Tensor:
-        """The mean head's prediction (standardised units), or 0 without a head."""
+    def _centre(self, cond: torch.Tensor, base_std: torch.Tensor) -> torch.Tensor:
+        """The centre of the hidden coordinates (standardised): the base fill plus the mean head's
+        correction (0 without a head)."""
         if self.head is None:
-            return torch.zeros(*cond.shape[:-1], self.pose_dim, dtype=cond.dtype, device=cond.device)
-        return self.head(cond)
+            return base_std
+        return base_std + self.head(cond)
 
-    def losses(self, clips: torch.Tensor, hidden: torch.Tensor,
-               noise: Optional[torch.Tensor] = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def losses(self, clips: torch.Tensor, hidden: torch.Tensor, noise: Optional[torch.Tensor] = None,
+               base: Optional[torch.Tensor] = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Training's two terms, per hidden coordinate: the negative log-likelihood (nats, cm space)
         and the mean head's squared error (standardised units; 0 without a head)."""
-        logp, count, err2 = self._log_prob(clips, hidden, noise)
+        logp, count, err2 = self._log_prob(clips, hidden, noise, base)
         return -logp.sum() / count.sum(), err2.sum() / count.sum()
 
-    def log_prob_hidden(self, clips: torch.Tensor, hidden: torch.Tensor,
-                        noise: Optional[torch.Tensor] = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def log_prob_hidden(self, clips: torch.Tensor, hidden: torch.Tensor, noise: Optional[torch.Tensor] = None,
+                        base: Optional[torch.Tensor] = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Log density (nats, cm space) of the hidden coordinates of every frame with one, given the
         rest; (F,) per such frame, frames in (batch, time) order, and (F,) their hidden coordinate
         counts.  `noise` (B, T, 3M): the standard normal values standing in for the observed
         coordinates (drawn here if None)."""
-        logp, count, _ = self._log_prob(clips, hidden, noise)
+        logp, count, _ = self._log_prob(clips, hidden, noise, base)
         return logp, count
 
-    def _log_prob(self, clips, hidden, noise):
+    def _log_prob(self, clips, hidden, noise, base):
         xs, seen3, _ = self._observed(clips, hidden)
-        cond = self.conditioning(clips, hidden)
+        cond = self.conditioning(clips, hidden, base)
         pose = xs[..., : self.pose_dim]
         if noise is None:
             noise = torch.randn_like(pose)
         sel = self._hidden_frames(hidden)
+        base_std = self._base(base, xs)[sel]
         pose, cond, seen3, eps = pose[sel], cond[sel], seen3[sel], noise.to(pose.dtype)[sel]
-        resid = pose - self._centre(cond)  # a shift given the conditioning: log-det 0
+        resid = pose - self._centre(cond, base_std)  # a shift given the conditioning: log-det 0
         v = torch.where(seen3 > 0, eps, resid)
         z, logdet, _ = self.flow(v[None, :, None, :], cond[None])
         logp = gaussian_log_prob(z)[0] + logdet[0]
@@ -226,15 +241,16 @@ class GapFlow(nn.Module):
     def sample_hidden(self, clips: torch.Tensor, hidden: torch.Tensor, samples: int,
                       generator: Optional[torch.Generator] = None, temperature: float = 1.0,
                       z: Optional[torch.Tensor] = None, frames: Optional[torch.Tensor] = None,
-                      chunk: int = 8192) -> torch.Tensor:
+                      base: Optional[torch.Tensor] = None, chunk: int = 8192) -> torch.Tensor:
         """`samples` draws of every frame with a hidden marker: (S, B, T, 3M + 3) cm, the observed
         values kept exactly, the hidden ones drawn (frames without one are the input's).  Latents:
         `z` (S, F, 3M) for the F frames with a hidden marker in (batch, time) order, or drawn from
         `generator` on the CPU (a seed draws the same latents on every device).  `frames` (B, T)
         bool: draw only these frames (default: every frame with a hidden marker)."""
-        cond = self.conditioning(clips, hidden)
+        cond = self.conditioning(clips, hidden, base)
         sel = self._hidden_frames(hidden) if frames is None else frames & self._hidden_frames(hidden)
         cond_sel = cond[sel]
+        base_sel = self._base(base, clips.to(self.mean.dtype))[sel]
         n = cond_sel.shape[0]
         if z is None:
             z = torch.randn((samples, n, self.pose_dim), generator=generator, dtype=torch.float32) * temperature
@@ -248,7 +264,7 @@ class GapFlow(nn.Module):
             v, _, _ = self.flow.inverse(z[:, a : a + per, None, :], c)
             out.append(v[..., 0, :])
         v = torch.cat(out, dim=1) if out else z
-        v = v + self._centre(cond_sel)[None]
+        v = v + self._centre(cond_sel, base_sel)[None]
         pose_cm = v * self.std[: self.pose_dim] + self.mean[: self.pose_dim]
         draws = torch.nan_to_num(clips.to(self.mean.dtype))[None].repeat(samples, 1, 1, 1)
         hidden3 = hidden.repeat_interleave(3, dim=-1)[sel][None]
@@ -258,13 +274,14 @@ class GapFlow(nn.Module):
 
 
     @torch.no_grad()
-    def predict_mean(self, clips: torch.Tensor, hidden: torch.Tensor) -> torch.Tensor:
+    def predict_mean(self, clips: torch.Tensor, hidden: torch.Tensor, base: Optional[torch.Tensor] = None) -> torch.Tensor:
         """(B, T, 3M + 3) cm: the input with every hidden coordinate set to the mean head's
         prediction (needs ``mean_head``)."""
         if self.head is None:
             raise ValueError("this GapFlow has no mean head")
-        cond = self.conditioning(clips, hidden)
-        pred = self._centre(cond) * self.std[: self.pose_dim] + self.mean[: self.pose_dim]
+        cond = self.conditioning(clips, hidden, base)
+        base_std = self._base(base, clips.to(self.mean.dtype))
+        pred = self._centre(cond, base_std) * self.std[: self.pose_dim] + self.mean[: self.pose_dim]
         out = torch.nan_to_num(clips.to(self.mean.dtype)).clone()
         hidden3 = hidden.repeat_interleave(3, dim=-1)
         out[..., : self.pose_dim] = torch.where(hidden3, pred, out[..., : self.pose_dim])

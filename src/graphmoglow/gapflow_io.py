@@ -38,6 +38,7 @@ def save_gapflow(path: Path, model: GapFlow, info: dict, optimizer: Optional[dic
             "gapflow_config": model.config.to_dict(), "skeleton": model.skeleton.to_dict(),
             "mean": model.mean.double().cpu().tolist(), "std": model.std.double().cpu().tolist(),
             "model": weights, "info": info, "optimizer": optimizer, "run": run,
+            "base_start": getattr(model, "base_start", None),
             "torch_rng": torch.get_rng_state()}
     save_with(path, lambda tmp: torch.save(ckpt, tmp))
 
@@ -55,7 +56,21 @@ def _model_from(ckpt: dict, path: Path) -> GapFlow:
     for k, v in model.state_dict().items():
         if v.is_floating_point() and not bool(torch.isfinite(v).all()):
             raise InputFileError(path, f"checkpoint weight {k!r} holds NaN/inf (a damaged file?)")
+    if model.config.base != "none":
+        start = ckpt.get("base_start")
+        if not isinstance(start, dict) or not isinstance(start.get("arrays"), dict):
+            raise InputFileError(path, f"GapFlow with base {model.config.base} carries no fitted base")
+        attach_base(model, start)
     return model
+
+
+def attach_base(model: GapFlow, start: dict) -> None:
+    """Give `model` its base filler from ``{"name", "arrays"}`` (a fitted baseline's compact arrays)."""
+    from .reconstruction.starts import baseline_from_arrays
+
+    arrays = {k: np.asarray(v.cpu().numpy() if hasattr(v, "cpu") else v) for k, v in start["arrays"].items()}
+    model.base_start = {"name": start["name"], "arrays": {k: torch.as_tensor(v) for k, v in arrays.items()}}
+    model.base_filler = baseline_from_arrays(start["name"], arrays)
 
 
 def load_gapflow(path: str | Path, map_location: Any = "cpu") -> tuple[GapFlow, dict]:

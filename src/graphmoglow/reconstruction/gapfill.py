@@ -18,6 +18,23 @@ import numpy as np
 import torch
 
 
+#: takes of up to this many pose coordinates (frames x 3M) get their base by dense solves
+DENSE_BASE_MAX = 6000
+
+
+def base_fill(model, clips: np.ndarray, hidden: np.ndarray) -> np.ndarray | None:
+    """The base fill a GapFlow conditions on (``config.base``; None for ``none``): its carried joint
+    Gaussian's fill (`JointGaussianFiller.fill_dense` for short takes, the sparse solve else)."""
+    if model.config.base == "none":
+        return None
+    filler = getattr(model, "base_filler", None)
+    if filler is None:
+        raise ValueError(f"this GapFlow's base ({model.config.base}) was not loaded with it")
+    if clips.shape[1] * model.pose_dim <= DENSE_BASE_MAX:
+        return filler.fill_dense(np.nan_to_num(clips), hidden).astype(np.float32)
+    return filler.fill(np.nan_to_num(clips), hidden).astype(np.float32)
+
+
 def gap_fill(model, clips: np.ndarray, hidden: np.ndarray, samples: int = 16, seed: int = 0,
              temperature: float = 1.0, bones: bool | None = None, estimate: str | None = None,
              chunk_frames: int = 2048, batch: int = 64) -> tuple[np.ndarray, np.ndarray]:
@@ -45,6 +62,7 @@ def gap_fill(model, clips: np.ndarray, hidden: np.ndarray, samples: int = 16, se
     n_take, t_len = hidden.shape[:2]
     step = max(1, chunk_frames - 2 * margin)
     p = model.pose_dim
+    base_all = base_fill(model, clips, hidden)
     zs, offsets = [], []  # every take's latents drawn at once, in take order: chunking changes nothing
     for i in range(n_take):
         frames = hidden[i].any(-1)
@@ -62,9 +80,10 @@ def gap_fill(model, clips: np.ndarray, hidden: np.ndarray, samples: int = 16, se
             draw = torch.zeros(h.shape[:2], dtype=torch.bool, device=device)
             draw[:, inner] = True  # the margins only condition; [a, b) is drawn here
             z = torch.cat([zs[i][:, offsets[i][a] : offsets[i][b]] for i in group], dim=1)
-            draws = model.sample_hidden(x, h, samples, z=z, frames=draw).cpu().numpy()[:, :, inner, :p]
+            base = None if base_all is None else torch.from_numpy(base_all[group, lo:hi]).to(device)
+            draws = model.sample_hidden(x, h, samples, z=z, frames=draw, base=base).cpu().numpy()[:, :, inner, :p]
             if estimate == "head":
-                mean = model.predict_mean(x, h).cpu().numpy()[:, inner, :p]
+                mean = model.predict_mean(x, h, base=base).cpu().numpy()[:, inner, :p]
             else:
                 mean = draws.mean(0)
             hid = hidden[group, a:b]

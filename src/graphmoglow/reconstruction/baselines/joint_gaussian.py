@@ -90,3 +90,45 @@ class JointGaussianFiller(SpatioTemporalGaussianFiller):
                     inv = np.linalg.inv(cov[np.ix_(at_t, at_t)])
                     block[np.ix_(cols_t, cols_t)] = (inv + inv.T) / 2
                     collect.add(i, t, block)
+
+    def dense_field(self, t_len: int) -> tuple[np.ndarray, np.ndarray]:
+        """(Q (P, P), eta (P,)), P = t_len * 3M: `GaussianField`'s energy of a whole take of
+        `t_len` frames as ``1/2 x^T Q x - eta^T x + const`` over its pose coordinates (frame, then
+        coordinate).  It does not depend on the mask, so takes of one length share it (cached):
+        `fill_dense` fills them with one small dense solve each."""
+        cache = self.__dict__.setdefault("_dense", {})
+        if t_len not in cache:
+            p3 = self._require_fit().shape[0]
+            field = self.gaussian_field(np.ones((1, t_len, p3 // 3), dtype=bool))
+            h, n_win = self.half_width, 2 * self.half_width + 1
+            q = np.zeros(((t_len + 2 * h) * p3,) * 2)
+            eta = np.zeros((t_len + 2 * h) * p3)
+            for (_, t), e in zip(field.frames, field.pattern):  # window of centre t covers padded rows t..t+2h
+                sl = slice(t * p3, (t + n_win) * p3)
+                prec = field.precision[e]
+                q[sl, sl] += prec
+                eta[sl] += prec @ field.mean[e]
+            inner = slice(h * p3, (h + t_len) * p3)
+            cache[t_len] = (q[inner, inner] / n_win, eta[inner] / n_win)
+        return cache[t_len]
+
+    def fill_dense(self, clips: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """`fill` of takes (N, T, D) by dense solves against `dense_field(T)`: the same mode (to
+        rounding), milliseconds per take of a few hundred hidden coordinates, for short takes
+        (T * 3M up to a few thousand; the GapFlow's training windows and its joint-Gaussian base)."""
+        clips = np.asarray(clips)
+        mask = np.asarray(mask, dtype=bool)
+        n, t_len, _ = clips.shape
+        p3 = self._require_fit().shape[0]
+        q, eta = self.dense_field(t_len)
+        out = np.array(clips, dtype=np.float64, copy=True)
+        hidden = np.repeat(mask, 3, axis=-1).reshape(n, -1)
+        flat = np.where(hidden, 0.0, np.nan_to_num(out[..., :p3]).reshape(n, -1))
+        q_obs = flat @ q  # (N, P): Q x with the hidden entries at 0, every take in one product (Q symmetric)
+        for i in range(n):
+            hid = hidden[i]
+            if hid.any():
+                flat[i, hid] = np.linalg.solve(q[np.ix_(hid, hid)], eta[hid] - q_obs[i, hid])
+        out[..., :p3] = flat.reshape(n, t_len, p3)
+        return out.astype(clips.dtype, copy=False)
+
