@@ -139,6 +139,25 @@ def _batch(windows, train_ids: np.ndarray, step: int, cfg: GapTrainConfig, skele
     return torch.from_numpy(clips), torch.from_numpy(hidden), torch.from_numpy(noise), base
 
 
+def _set_resid_scale(model, data, cfg: GapTrainConfig, batches: int = 16) -> None:
+    """`GapFlow.resid_scale` from `batches` training batches (of steps 10^9 + b: not the run's own):
+    the RMS of what the base fill gets wrong, per standardised coordinate, floored at 1e-3."""
+    s = data.split("train")
+    windows = data.window_dataset("train")
+    keep = _kept([str(n) for n in s["clip_names"]], cfg.exclude)
+    ids = np.nonzero(keep[windows.index.window_clip])[0]
+    total = torch.zeros(model.pose_dim, dtype=torch.float64)
+    count = torch.zeros(model.pose_dim, dtype=torch.float64)
+    for b in range(batches):
+        clips, hidden, _, base = _batch(windows, ids, 10**9 + b, cfg, data.skeleton, model)
+        err = ((clips - base) / model.std)[..., : model.pose_dim].double()
+        h3 = hidden.repeat_interleave(3, dim=-1)
+        total += (err * err * h3).sum(dim=(0, 1))
+        count += h3.sum(dim=(0, 1))
+    scale = torch.sqrt(total / count.clamp(min=1)).where(count > 0, torch.ones_like(total))
+    model.resid_scale.copy_(scale.clamp(min=1e-3).float())
+
+
 def _setup(cfg: GapTrainConfig, data, bf16: bool):
     out = Path(cfg.out)
     if cfg.resume and (out / "last.pt").is_file():
@@ -160,6 +179,7 @@ def _setup(cfg: GapTrainConfig, data, bf16: bool):
         name, kw = parse_start(BASES[model.config.base])
         filler = fit_baseline(name, [c for c, k in zip(data.clips("train"), keep) if k], kw)
         attach_base(model, {"name": name, "arrays": filler.to_arrays(compact=True)})
+        _set_resid_scale(model, data, cfg)
     return model, torch.optim.Adam(model.parameters(), lr=cfg.lr), {"step": 0, "best": float("inf"), "wall_s": 0.0}
 
 

@@ -50,8 +50,8 @@ class GapFlowConfig:
         hidden: units of the coupling MLPs.
         layers: hidden layers of the coupling MLPs.
         mean_head: a linear head on the conditioning predicts the hidden coordinates (their
-            conditional mean, trained with a squared-error term beside the likelihood); the flow
-            models the residual from it.
+            conditional mean, trained by its squared error alone: the likelihood sees it as a
+            fixed shift); the flow models the residual from it.
         base: ``none``, or ``joint_gaussian``: the joint Gaussian's fill of the hidden markers is
             an input (in place of 0) and the centre the head corrects, so the flow models what
             the linear fill gets wrong; the fitted Gaussian travels in the checkpoint.
@@ -140,6 +140,9 @@ class GapFlow(nn.Module):
             raise ValueError(f"mean/std must have {self.pose_dim + 3} entries for skeleton {skeleton.name}")
         self.context = TwoSidedContext(self.pose_dim + m + 3 + 1, config.width, config.dilations, bf16)
         cond_dim = config.width + self.pose_dim + m
+        # per coordinate, the typical size of what the base fill gets wrong (standardised units; set
+        # from training batches by `gap_train`, 1 without a base): the head and the flow work in it
+        self.register_buffer("resid_scale", torch.ones(self.pose_dim))
         self.head = nn.Linear(cond_dim, self.pose_dim) if config.mean_head else None
         if self.head is not None:
             nn.init.zeros_(self.head.weight)
@@ -201,7 +204,7 @@ class GapFlow(nn.Module):
         correction (0 without a head)."""
         if self.head is None:
             return base_std
-        return base_std + self.head(cond)
+        return base_std + self.resid_scale * self.head(cond)
 
     def losses(self, clips: torch.Tensor, hidden: torch.Tensor, noise: Optional[torch.Tensor] = None,
                base: Optional[torch.Tensor] = None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -228,12 +231,15 @@ class GapFlow(nn.Module):
         sel = self._hidden_frames(hidden)
         base_std = self._base(base, xs)[sel]
         pose, cond, seen3, eps = pose[sel], cond[sel], seen3[sel], noise.to(pose.dtype)[sel]
-        resid = pose - self._centre(cond, base_std)  # a shift given the conditioning: log-det 0
-        v = torch.where(seen3 > 0, eps, resid)
+        centre = self._centre(cond, base_std)
+        resid = (pose - centre) / self.resid_scale  # a shift and a fixed scale: log-det -sum log scale
+        # the head learns from its squared error only: the likelihood sees it as a fixed shift, so
+        # the head stays the regressor of the hidden coordinates and the flow models what is left
+        v = torch.where(seen3 > 0, eps, resid.detach() if self.head is not None else resid)
         z, logdet, _ = self.flow(v[None, :, None, :], cond[None])
         logp = gaussian_log_prob(z)[0] + logdet[0]
         noise_logp = (-0.5 * (eps * eps + LOG_2PI) * seen3).sum(-1)
-        log_std = (torch.log(self.std[: self.pose_dim]) * (1 - seen3)).sum(-1)
+        log_std = (torch.log(self.std[: self.pose_dim] * self.resid_scale) * (1 - seen3)).sum(-1)
         err2 = (resid * resid * (1 - seen3)).sum(-1) if self.head is not None else torch.zeros_like(logp)
         return logp - noise_logp - log_std, (1 - seen3).sum(-1), err2
 
@@ -264,7 +270,7 @@ class GapFlow(nn.Module):
             v, _, _ = self.flow.inverse(z[:, a : a + per, None, :], c)
             out.append(v[..., 0, :])
         v = torch.cat(out, dim=1) if out else z
-        v = v + self._centre(cond_sel, base_sel)[None]
+        v = v * self.resid_scale + self._centre(cond_sel, base_sel)[None]
         pose_cm = v * self.std[: self.pose_dim] + self.mean[: self.pose_dim]
         draws = torch.nan_to_num(clips.to(self.mean.dtype))[None].repeat(samples, 1, 1, 1)
         hidden3 = hidden.repeat_interleave(3, dim=-1)[sel][None]
