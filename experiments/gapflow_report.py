@@ -1,9 +1,10 @@
-"""Round 9's section of docs/RESULTS.md (docs/results/round9.json) from the GapFlow studies' results.
+"""Round 9's GapFlow tables (docs/log/round-9.md) from the studies' committed results.
 
     python experiments/gapflow_report.py collect out/gap      # the runs' validation curves -> docs/results/gapflow_levers.json
-    python experiments/gapflow_report.py page                 # docs/results/round9.json from the committed JSON
+    python experiments/gapflow_report.py page                 # the tables, as markdown
 
-``collect`` reads each lever's run log (``train-gap``'s log.jsonl: the validation error every 500
+The GapFlow was not adopted (round 9), so these tables live in the round's log, not in
+docs/RESULTS.md (whose summary and targets name the outcome).  ``collect`` reads each lever's run log (``train-gap``'s log.jsonl: the validation error every 500
 steps, the mean of 8 draws and of the mean head) into a small committed file.  ``page`` builds the
 tables: the levers on validation; the chosen fill's test table against every classical baseline
 (docs/results/gapflow_test.json, a `gap_table.py --methods gap` run on the masks of
@@ -25,10 +26,13 @@ from gap_table import CLASSICAL  # noqa: E402
 
 #: lever -> (run folder under the collect root, what it is)
 LEVERS = {
-    "plain": ("plain", "GapFlow, hidden coordinates at 0 in the input, likelihood only (6.1 M parameters)"),
-    "mean head": ("head", "+ a mean head trained with squared error beside the likelihood (6.2 M)"),
-    "on the joint Gaussian": ("main", "+ the joint Gaussian's fill as input and as the centre the head corrects "
-                                      "(3.1 M: width 192, 6 steps, MLPs of 384)"),
+    "plain": ("plain", "GapFlow, hidden coordinates at 0 in the input, likelihood only (6.1 M parameters; stopped at 3,500 steps)"),
+    "mean head": ("head", "+ a mean head, squared error beside the likelihood (6.2 M; stopped at 2,500)"),
+    "on the joint Gaussian, v1": ("resid_v1", "+ the joint Gaussian's fill as input and as the centre the head corrects, "
+                                              "residual in standardised units (3.1 M: width 192, 6 steps, MLPs of 384; "
+                                              "stopped at 1,000)"),
+    "on the joint Gaussian": ("main", "the same, the residual in units of its typical size per coordinate (resid_scale), "
+                                      "the head trained by its squared error alone (3.1 M)"),
 }
 JG_VAL = "joint_gaussian"
 
@@ -84,19 +88,15 @@ def page() -> None:
     levers = json.loads((RESULTS / "gapflow_levers.json").read_text())
     rows = []
     for lever, d in levers.items():
-        for r in d["curve"]:
-            if r["step"] % 1000 == 0 or r is d["curve"][-1]:
-                rows.append([lever, r["step"], round(r["wall_s"] / 60, 1), r["right_arm/paper"], r["left_leg/paper"],
-                             r["right_arm+left_leg/paper"], r["random4/paper"], r["right_arm/gap1"], r["mean"],
-                             r.get("head_mean", "")])
-    tables.append({"name": "levers", "caption": "Each lever's validation error (cm; every 2nd validation window, seed-1 masks; "
-                   "the mean of 8 draws, and the mean head's fill) through its training run, one core each (two runs side "
-                   "by side). The joint Gaussian on the same windows: 1.23 / 1.92 / 1.61 / 0.50 / 1.03, mean over the 8 "
-                   "settings 1.18. " + " ".join(f"*{k}*: {v['what']}." for k, v in levers.items()),
-                   "columns": ["lever", "step", "CPU min", "RA paper", "LL paper", "both paper", "4 random paper", "RA 1 s",
-                               "mean of 8 (draws)", "mean of 8 (head)"],
+        r = min(d["curve"], key=lambda x: x.get("head_mean", x["mean"]))  # the run's best point
+        rows.append([lever, r["step"], round(r["wall_s"] / 60, 1), r["mean"], r.get("head_mean", "-")])
+    tables.append({"name": "levers", "caption": "GapFlow levers on validation (cm, mean over 8 settings: paper protocol and "
+                   "1-s gaps x right arm, left leg, both, 4 random; every 2nd window, seed-1 masks), each run's best point; "
+                   "the joint Gaussian there: **1.18**. None beat it: not adopted, nothing shipped. Each lever and the curves: "
+                   "docs/log/round-9.md.",
+                   "columns": ["lever", "step", "CPU min", "mean of 8 draws", "mean head"],
                    "rows": rows, "source": {"log": "docs/log/round-9.md, \"Levers\"",
-                                            "command": "graphmoglow train-gap ... (docs/log/round-9.md); python experiments/gapflow_report.py collect out/gap"}})
+                                            "command": "graphmoglow train-gap (docs/log/round-9.md); python experiments/gapflow_report.py collect out/gap"}})
     for split, practice in (("test", "practice_fills_test.json"), ("val", "practice_fills_val.json")):
         mine = RESULTS / f"gapflow_{split}.json"
         if mine.exists():
@@ -123,9 +123,10 @@ def page() -> None:
                        "windows, seed-1 masks). Hidden-marker error (cm).",
                        "columns": ["setting", *methods, "gap (without) / JG (without)"], "rows": rows,
                        "source": {"log": "docs/log/round-9.md, \"Out of content\"", "command": d["command"]}})
-    out = {"title": "Round 9: GapFlow, the two-sided gap model (issue 22)", "tables": tables}
-    (RESULTS / "round9.json").write_text(json.dumps(out, indent=1) + "\n")
-    print(f"wrote {RESULTS / 'round9.json'} ({len(tables)} tables)")
+    from results_page import render_table
+
+    for t in tables:
+        print("\n".join(render_table(t)))
 
 
 def main() -> int:

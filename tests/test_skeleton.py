@@ -45,3 +45,19 @@ def test_dict_roundtrip():
 def test_invalid_skeleton_rejected():
     with pytest.raises(GraphMoGlowError):
         S.Skeleton("x", ("a", "b"), (-1, 5), 0, (), ())
+
+
+def test_a_bandai_model_reads_cmu_joints_by_role_and_detect_does_not():
+    cgspeed = ["Hips", "LHipJoint", "LeftHip", "LeftKnee", "LeftAnkle", "LeftToe", "RHipJoint", "RightHip", "RightKnee",
+               "RightAnkle", "RightToe", "lowerback", "Chest", "Chest2", "lowerneck", "Neck", "Head", "LeftCollar",
+               "LeftShoulder", "LeftElbow", "LeftWrist", "LFingers", "RightCollar", "RightShoulder", "RightElbow",
+               "RightWrist", "RFingers"]
+    assert S.detect(cgspeed).name == "cmu21"  # prepare maps CMU to its own preset, as before
+    role = S.for_source("bandai21", cgspeed)
+    assert role.name == "bandai21" and role.names == S.BANDAI21.names
+    shoulder = role.source_names[role.names.index("Shoulder_L")]
+    assert S.source_parts(shoulder) == [("LeftCollar", pytest.approx(0.3)), ("LeftShoulder", 0.7)]
+    assert role.source_names[role.names.index("UpperArm_L")] == "LeftShoulder"
+    assert S.source_parts("Hips") == [("Hips", 1.0)]
+    with pytest.raises(GraphMoGlowError, match="joints expected and not found"):
+        S.for_source("bandai21", cgspeed[:-8])

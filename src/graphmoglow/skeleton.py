@@ -214,26 +214,41 @@ _NAMINGS: dict[str, tuple[tuple[str, ...], ...]] = {
 
 #: Other skeletons' joints by *role* in a preset's layout: the joint of another capture setup that
 #: sits where the preset's joint sits (Bandai's Shoulder_L is the clavicle's root, its UpperArm_L
-#: the shoulder, ...).  `for_source` tries them after the preset's own namings, so that a model of
+#: the shoulder, ...); ``A>B@f`` is a point a fraction f of the way from joint A to joint B
+#: (`source_parts`: CMU's collar starts at the spine, so Bandai's Shoulder, out on the clavicle, is
+#: 0.7 of the way from the collar to the shoulder, as Bandai's 13.9 + 5.3 cm chest -> shoulder -> upper
+#: arm).  `for_source` tries them after the preset's own namings, so that a model of
 #: that preset reads such a take directly (`reconstruct`); `detect` never uses them, so `prepare`
 #: maps each skeleton to its own preset as before.
 _ROLE_NAMINGS: dict[str, tuple[tuple[str, ...], ...]] = {
     "bandai21": (
         # CMU, cgspeed BVH release
         ("Hips", "LeftHip", "LeftKnee", "LeftAnkle", "LeftToe", "RightHip", "RightKnee", "RightAnkle", "RightToe",
-         "Chest", "Chest2", "Neck", "Head", "LeftCollar", "LeftShoulder", "LeftElbow", "LeftWrist",
-         "RightCollar", "RightShoulder", "RightElbow", "RightWrist"),
+         "Chest", "Chest2", "Neck", "Head", "LeftCollar>LeftShoulder@0.7", "LeftShoulder", "LeftElbow", "LeftWrist",
+         "RightCollar>RightShoulder@0.7", "RightShoulder", "RightElbow", "RightWrist"),
         # CMU, BVH converted from the ASF/AMC originals
         ("root", "lfemur", "ltibia", "lfoot", "ltoes", "rfemur", "rtibia", "rfoot", "rtoes", "upperback",
-         "thorax", "upperneck", "head", "lclavicle", "lhumerus", "lradius", "lwrist", "rclavicle", "rhumerus",
-         "rradius", "rwrist"),
+         "thorax", "upperneck", "head", "lclavicle>lhumerus@0.7", "lhumerus", "lradius", "lwrist",
+         "rclavicle>rhumerus@0.7", "rhumerus", "rradius", "rwrist"),
         # iClone / Character Creator
         ("CC_Base_Hip", "CC_Base_L_Thigh", "CC_Base_L_Calf", "CC_Base_L_Foot", "CC_Base_L_ToeBase", "CC_Base_R_Thigh",
          "CC_Base_R_Calf", "CC_Base_R_Foot", "CC_Base_R_ToeBase", "CC_Base_Spine01", "CC_Base_Spine02",
-         "CC_Base_NeckTwist02", "CC_Base_Head", "CC_Base_L_Clavicle", "CC_Base_L_Upperarm", "CC_Base_L_Forearm",
-         "CC_Base_L_Hand", "CC_Base_R_Clavicle", "CC_Base_R_Upperarm", "CC_Base_R_Forearm", "CC_Base_R_Hand"),
+         "CC_Base_NeckTwist02", "CC_Base_Head", "CC_Base_L_Clavicle>CC_Base_L_Upperarm@0.7", "CC_Base_L_Upperarm",
+         "CC_Base_L_Forearm", "CC_Base_L_Hand", "CC_Base_R_Clavicle>CC_Base_R_Upperarm@0.7", "CC_Base_R_Upperarm",
+         "CC_Base_R_Forearm", "CC_Base_R_Hand"),
     ),
 }
+
+
+def source_parts(name: str) -> list[tuple[str, float]]:
+    """The file joints a source name stands for, with weights: ``A`` -> [(A, 1)]; ``A>B@f`` ->
+    [(A, 1 - f), (B, f)] (a point on the segment A -> B)."""
+    if ">" not in name:
+        return [(name, 1.0)]
+    a, _, rest = name.partition(">")
+    b, _, f = rest.partition("@")
+    w = float(f) if f else 0.5
+    return [(a, 1.0 - w), (b, w)]
 
 
 def get(name: str) -> Skeleton:
@@ -254,7 +269,7 @@ def for_source(name: str, joint_names: Iterable[str]) -> Skeleton:
     base = get(name)
     best_missing: list[str] | None = None
     for naming in (*_NAMINGS[name], *_ROLE_NAMINGS.get(name, ())):
-        missing = [n for n in naming if n not in present]
+        missing = [n for n in naming if any(p not in present for p, _ in source_parts(n))]
         if not missing:
             if naming == base.names:
                 return base

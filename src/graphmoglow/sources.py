@@ -106,9 +106,11 @@ def read_clips(path: Path, cfg: PrepareConfig) -> list[Clip]:
             skel = S.resolve(cfg.skeleton, motion.names)
         except GraphMoGlowError as e:
             raise InputFileError(spath, str(e)) from None
-        keep = [motion.names.index(n) for n in (skel.source_names or skel.names)]
         with np.errstate(all="ignore"):  # huge angles / offsets: checked as positions below
-            world = motion.world_positions(fps=cfg.fps)[:, keep]
+            every = motion.world_positions(fps=cfg.fps)
+            # a source name is a joint, or a point between two (`skeleton.source_parts`)
+            world = np.stack([sum(w * every[:, motion.names.index(p)] for p, w in S.source_parts(n))
+                              for n in (skel.source_names or skel.names)], axis=1)
         _check_world(spath, world)
         if cfg.scale == "auto":
             # Thigh + shin from the skeleton (heel -> knee -> hip), not from fixed indices.
