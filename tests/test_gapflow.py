@@ -17,7 +17,7 @@ from graphmoglow.reconstruction.gapfill import gap_fill
 
 from motion_fixtures import walking_clips
 
-TINY = GapFlowConfig(width=8, dilations=(1, 2), steps=2, hidden=16, layers=1)
+TINY = GapFlowConfig(width=8, dilations=(1, 2), steps=2, hidden=16, layers=1, base="none")
 
 
 def tiny_gapflow(dtype=torch.float64, seed: int = 0):

@@ -57,13 +57,15 @@ class GapFlowConfig:
             the linear fill gets wrong; the fitted Gaussian travels in the checkpoint.
     """
 
-    width: int = 256
+    # the defaults are round 9's best variant on validation (v3; docs/log/round-9.md), which still
+    # did not beat the joint Gaussian alone
+    width: int = 192
     dilations: tuple = (1, 2, 4, 8, 16, 1, 2, 4)
-    steps: int = 8
-    hidden: int = 512
+    steps: int = 6
+    hidden: int = 384
     layers: int = 2
     mean_head: bool = True
-    base: str = "none"
+    base: str = "joint_gaussian"
 
     @property
     def model(self) -> str:
