@@ -27,6 +27,7 @@ from gap_table import JOINTS, score  # noqa: E402
 
 from graphmoglow.atomic import save_json  # noqa: E402
 from graphmoglow.data import load_prepared  # noqa: E402
+from graphmoglow.gap_train import kept_clips  # noqa: E402
 from graphmoglow.gapflow_io import load_gapflow  # noqa: E402
 from graphmoglow.masks import protocol_mask  # noqa: E402
 from graphmoglow.reconstruction import MAP_START, fit_baseline, parse_start  # noqa: E402
@@ -46,8 +47,7 @@ def main() -> int:
     data = load_prepared(a.data)
     skel, fps = data.skeleton, data.fps
     s = data.split("train")
-    names = [str(n) for n in s["clip_names"]]
-    left_out = np.array([a.exclude in n for n in names])
+    left_out = ~kept_clips(data, "train", a.exclude)  # the clips `train-gap --exclude` leaves out
     clips = data.clips("train")
     kept = [c for c, out in zip(clips, left_out) if not out]
     windows = data.windows("train")[left_out[s["window_clip"]]].astype(np.float32)

@@ -175,13 +175,22 @@ def load_checkpoint(path: str | Path, map_location: Any = "cpu") -> tuple[Motion
     data (meta summary), wall_s, map_settings and map_start (None unless shipped with them), path.
     A damaged checkpoint, or one whose entries do not fit each other, raises `InputFileError`."""
     path = resolve_checkpoint(path)
-    ckpt = read_checkpoint(path, map_location)
-    model = model_from(ckpt, path).to(map_location if isinstance(map_location, (str, torch.device)) else "cpu")
+    return loaded(read_checkpoint(path, map_location), path, map_location)
+
+
+def loaded(ckpt: dict, path: Path, map_location: Any = "cpu") -> tuple[MotionFlow, dict]:
+    """`load_checkpoint`'s (model in eval mode, info) from a checkpoint dict already read."""
+    model = model_from(ckpt, path).to(placement_of(map_location))
     model.eval()
     info = {k: ckpt.get(k) for k in ("model_config", "train_config", "skeleton", "mean", "std", "step",
                                      "best_val_nll", "data", "wall_s", "map_settings", "map_start")}
     info["path"] = str(path)
     return model, info
+
+
+def placement_of(map_location: Any) -> Any:
+    """Where a loaded model goes: `map_location` if it names a device, else the CPU."""
+    return map_location if isinstance(map_location, (str, torch.device)) else "cpu"
 
 
 def export_weights(src: str | Path, dst: str | Path, dtype: torch.dtype = torch.bfloat16,

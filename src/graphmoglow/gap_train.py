@@ -94,15 +94,21 @@ def _lr_factor(step: int, total: int, warmup: int = 200) -> float:
     return 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * p))
 
 
-def _kept(names: list[str], exclude: str) -> np.ndarray:
-    return np.array([not (exclude and exclude in n) for n in names], dtype=bool)
+def kept_clips(data, split: str, exclude: str) -> np.ndarray:
+    """(C,) bool: the clips of `split` a run keeps (names without `exclude`; every clip for "")."""
+    return np.array([not (exclude and exclude in str(n)) for n in data.split(split)["clip_names"]], dtype=bool)
+
+
+def _train_windows(data, exclude: str):
+    """The training split's lazy windows and the indices of those of kept clips."""
+    windows = data.window_dataset("train")
+    return windows, np.nonzero(kept_clips(data, "train", exclude)[windows.index.window_clip])[0]
 
 
 def validation_set(data, exclude: str = "", seed: int = 1, every: int = 2) -> list[tuple[str, str, np.ndarray, np.ndarray]]:
     """[(joints, kind, windows (N, W, D) cm, hidden (N, W, M))] of `EVAL_SETTINGS` on every
     `every`-th window of the validation split (without the `exclude` clips), masks of seed `seed`."""
-    s = data.split("val")
-    keep = _kept([str(n) for n in s["clip_names"]], exclude)[s["window_clip"]]
+    keep = kept_clips(data, "val", exclude)[data.split("val")["window_clip"]]
     windows = data.windows("val")[keep][::every].astype(np.float32)
     n, t_len, _ = windows.shape
     return [(j, k, windows, protocol_mask(j, data.skeleton, n, t_len, 10, k, data.fps, seed)) for j, k in EVAL_SETTINGS]
@@ -142,10 +148,7 @@ def _batch(windows, train_ids: np.ndarray, step: int, cfg: GapTrainConfig, skele
 def _set_resid_scale(model, data, cfg: GapTrainConfig, batches: int = 16) -> None:
     """`GapFlow.resid_scale` from `batches` training batches (of steps 10^9 + b: not the run's own):
     the RMS of what the base fill gets wrong, per standardised coordinate, floored at 1e-3."""
-    s = data.split("train")
-    windows = data.window_dataset("train")
-    keep = _kept([str(n) for n in s["clip_names"]], cfg.exclude)
-    ids = np.nonzero(keep[windows.index.window_clip])[0]
+    windows, ids = _train_windows(data, cfg.exclude)
     total = torch.zeros(model.pose_dim, dtype=torch.float64)
     count = torch.zeros(model.pose_dim, dtype=torch.float64)
     for b in range(batches):
@@ -174,8 +177,7 @@ def _setup(cfg: GapTrainConfig, data, bf16: bool):
         from .gapflow_io import attach_base
         from .reconstruction.starts import fit_baseline, parse_start
 
-        s = data.split("train")
-        keep = _kept([str(n) for n in s["clip_names"]], cfg.exclude)
+        keep = kept_clips(data, "train", cfg.exclude)
         name, kw = parse_start(BASES[model.config.base])
         filler = fit_baseline(name, [c for c, k in zip(data.clips("train"), keep) if k], kw)
         attach_base(model, {"name": name, "arrays": filler.to_arrays(compact=True)})
@@ -189,10 +191,7 @@ def train_gap(cfg: GapTrainConfig) -> dict:
     skeleton = data.skeleton
     precision = resolve_precision(cfg.precision, "cpu")
     model, opt, run = _setup(cfg, data, precision == "bf16")
-    s = data.split("train")
-    windows = data.window_dataset("train")
-    keep = _kept([str(n) for n in s["clip_names"]], cfg.exclude)
-    train_ids = np.nonzero(keep[windows.index.window_clip])[0]
+    windows, train_ids = _train_windows(data, cfg.exclude)
     if len(train_ids) < cfg.batch_size:
         raise GraphMoGlowError(f"only {len(train_ids)} training windows for a batch of {cfg.batch_size}")
     settings = validation_set(data, cfg.exclude)

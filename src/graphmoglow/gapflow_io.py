@@ -88,18 +88,13 @@ def load_model(path: str | Path, map_location: Any = "cpu") -> tuple[Any, dict]:
     """(model in eval mode, info) of any checkpoint: a GapFlow (`load_gapflow`, its info given the
     keys of `checkpoint.load_checkpoint`'s: skeleton, data, mean, std, step, map_start, path) or an
     autoregressive flow (`checkpoint.load_checkpoint`).  The file is read once."""
-    from .checkpoint import model_from
+    from .checkpoint import loaded, placement_of
 
     path = resolve_checkpoint(path)
     ckpt = read_checkpoint(path, map_location)
     if not is_gapflow(ckpt):
-        model = model_from(ckpt, path).to(map_location if isinstance(map_location, (str, torch.device)) else "cpu")
-        model.eval()
-        info = {k: ckpt.get(k) for k in ("model_config", "train_config", "skeleton", "mean", "std", "step",
-                                         "best_val_nll", "data", "wall_s", "map_settings", "map_start")}
-        info["path"] = str(path)
-        return model, info
-    model = _model_from(ckpt, path).to(map_location if isinstance(map_location, (str, torch.device)) else "cpu")
+        return loaded(ckpt, path, map_location)
+    model = _model_from(ckpt, path).to(placement_of(map_location))
     model.eval()
     meta = dict(ckpt.get("info") or {})
     info = {"kind": KIND, "skeleton": ckpt["skeleton"], "mean": ckpt["mean"], "std": ckpt["std"],
