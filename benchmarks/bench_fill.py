@@ -1,13 +1,15 @@
 """Fill speed on a take and on a split: the GapFlow (``gap``) beside the joint Gaussian and ``map``.
 
-    python benchmarks/bench_fill.py --data prepared/bandai --gapflow gapflow-bandai2 --map mg-bandai2
+    python benchmarks/bench_fill.py --data prepared/bandai --map mg-bandai2 [--gapflow out/gap/main/best.pt]
 
 Two workloads, the ones issue 21 names: (1) one 15-s take (300 frames at 20 fps, consecutive test
 windows joined) with three 1-s gaps of the right arm (frames 40-60, 140-160, 240-260); (2) the
 test split's windows, paper protocol, right arm (`masks.protocol_mask`, seed 2).  Each method
 fills both in this process, on the same inputs, with the threads torch has (set OMP_NUM_THREADS);
 compare them as ratios.  ``map`` runs with its checkpoint's chosen settings from the start the
-checkpoint carries (`--map-workers` side by side); ``--map none`` leaves it out (minutes).
+checkpoint carries (`--map-workers` side by side), at the precision `reconstruct` would choose
+(``--precision auto``: bf16 where the CPU runs it natively, else fp32); ``--map none`` leaves it
+out (minutes).  ``--gapflow`` adds a GapFlow checkpoint (none by default: none is shipped).
 Printed: seconds and hidden-marker error per method and workload; the last line is JSON.
 """
 
@@ -24,7 +26,7 @@ from graphmoglow.data import load_prepared
 from graphmoglow.gapflow_io import load_model
 from graphmoglow.masks import protocol_mask
 from graphmoglow.metrics.errors import hidden_marker_error
-from graphmoglow.precision import cpu_name
+from graphmoglow.precision import add_precision_arguments, cpu_name, resolve_precision
 from graphmoglow.reconstruction import reconstruct
 from graphmoglow.reconstruction.map_config import chosen_map_config
 from graphmoglow.reconstruction.starts import baseline_from_arrays, fill_start
@@ -38,11 +40,13 @@ def _carried_filler(info):
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", required=True)
-    p.add_argument("--gapflow", default="gapflow-bandai2")
+    p.add_argument("--gapflow", default="none", help="a GapFlow checkpoint, or none")
     p.add_argument("--map", default="mg-bandai2", help="an MG/STMG checkpoint carrying its start, or none")
     p.add_argument("--map-workers", type=int, default=2)
     p.add_argument("--windows", type=int, default=0, help="use only the first N test windows (0 = all)")
+    add_precision_arguments(p)
     a = p.parse_args()
+    numeric = resolve_precision(a.precision, "cpu")
     data = load_prepared(a.data)
     skel = data.skeleton
     test = data.windows("test").astype(np.float32)
@@ -55,11 +59,13 @@ def main() -> None:
         take_hidden[0, a0 : a0 + 20, arm] = True
     split_hidden = protocol_mask("right_arm", skel, len(test), test.shape[1], 10, "paper", data.fps, 2)
     workloads = {"take_15s": (take, take_hidden), f"test_{len(test)}_windows": (test, split_hidden)}
-    gap, _ = load_model(a.gapflow)
-    methods = {"gap": lambda x, h: reconstruct(gap, x, h, "gap", seed=0)}
+    methods = {}
+    if a.gapflow != "none":
+        gap, _ = load_model(a.gapflow)
+        methods["gap"] = lambda x, h: reconstruct(gap, x, h, "gap", seed=0)
     if a.map != "none":
         mg, info = load_model(a.map)
-        cfg = chosen_map_config(mg, info, workers=a.map_workers)
+        cfg = chosen_map_config(mg, info, workers=a.map_workers, bf16=numeric == "bf16")
         filler = _carried_filler(info)
         methods["joint_gaussian"] = lambda x, h: filler.fill(x, h)
 
@@ -78,7 +84,8 @@ def main() -> None:
             err = hidden_marker_error(out, x, h, skel)["mean_cm"]
             rows.append({"workload": wl, "method": name, "seconds": round(s, 2), "error_cm": round(err, 4)})
             print(f"{wl:22s} {name:15s} {s:8.2f} s  error {err:.3f} cm", flush=True)
-    print(json.dumps({"cpu": cpu_name(), "torch_threads": torch.get_num_threads(), "rows": rows}))
+    print(json.dumps({"cpu": cpu_name(), "torch_threads": torch.get_num_threads(), "precision": numeric,
+                      "map_workers": a.map_workers, "rows": rows}))
 
 
 if __name__ == "__main__":

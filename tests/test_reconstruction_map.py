@@ -358,3 +358,33 @@ def test_far_apart_gaps_of_a_take_are_filled_as_their_own_crops():
     assert report.final_objective[0] == pytest.approx(rep2.final_objective.sum(), rel=1e-6)
     assert np.array_equal(whole[..., model.pose_dim :], take[..., model.pose_dim :])
     assert np.array_equal(split(whole)[0][~hidden], split(take)[0][~hidden])  # observed, bit for bit
+
+
+def test_gradient_free_directions_are_those_no_hidden_entry_is_scored_in():
+    from graphmoglow.reconstruction.map_objective import gradient_free_directions
+
+    h, hidden = 4, np.zeros((2, 13, 3), dtype=bool)
+    hidden[:, 0:4, 1] = True  # the first H frames: conditioning of the forward take only
+    assert gradient_free_directions(hidden, h, "none", "none") == (True, False)
+    assert gradient_free_directions(hidden, h, "all", "all") == (False, False)  # the joint objective
+    assert gradient_free_directions(hidden[:, ::-1], h, "none", "none") == (False, True)  # the last H frames
+    hidden[1, 6, 0] = True  # one entry at a scored frame of both directions
+    assert gradient_free_directions(hidden, h, "none", "none") == (False, False)
+
+
+@pytest.mark.parametrize("kind", ["mg", "stmg"])
+def test_skipping_the_gradient_free_direction_changes_nothing(kind, monkeypatch):
+    # The paper protocol's shape: hidden in the first H frames, the local objective, both
+    # directions: the forward term is scored without autograd, and map's result and objectives
+    # are those of the run that differentiates it.
+    from graphmoglow.reconstruction import map_objective
+
+    model, data = tiny_model(kind)
+    clips, hidden, start = _take(model, data, hide_frames=slice(0, model.history))
+    cfg = MapConfig(steps=6, lr=0.3, objective="local", bone=1.0)
+    fast, rep_fast = map_impute(model, clips, hidden, start, cfg)
+    monkeypatch.setattr(map_objective, "SKIP_GRADIENT_FREE", False)
+    slow, rep_slow = map_impute(model, clips, hidden, start, cfg)
+    assert not np.array_equal(split(fast)[0][hidden], split(start)[0][hidden])  # it moved
+    np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(rep_fast.final_objective, rep_slow.final_objective, rtol=1e-6)

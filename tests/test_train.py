@@ -205,3 +205,22 @@ def test_a_budget_never_lengthens_a_run(data, tmp_path):
     out = train(mc, tc, data, tmp_path / "run", device="cpu", progress=False)
     assert out["step"] == 45
     assert torch.load(tmp_path / "run" / "last.pt", weights_only=True)["train_config"]["steps"] == 45
+
+
+def test_exclude_leaves_the_named_clips_out_of_training_and_validation(data, tmp_path):
+    # train.exclude=TEXT (the out-of-content study): no window of a clip whose name holds TEXT is
+    # trained or validated on; the other windows are the same, in the same order; resume keeps it.
+    from graphmoglow.data import load_prepared
+
+    d = load_prepared(data)
+    full, kept = d.window_dataset("train"), d.window_dataset("train", None, "train1")  # train1, train10-19
+    assert len(full) == 24 and len(kept) == 13
+    names = d.clip_names("train")
+    assert all("train1" not in names[c] for c in kept.index.window_clip)
+    others = [i for i, c in enumerate(full.index.window_clip) if "train1" not in names[c]]
+    assert np.array_equal(kept.batch(range(len(kept))), full.batch(others))
+    _run("mg", data, tmp_path / "ex", 2, exclude="train1")
+    _, info = load_checkpoint(tmp_path / "ex" / "last.pt")
+    assert info["data"]["n_train"] == 13 and info["data"]["n_val"] == 6
+    with pytest.raises(GraphMoGlowError, match="--resume with a different exclude"):
+        _run("mg", data, tmp_path / "ex", 4, resume=True)

@@ -71,6 +71,9 @@ class TrainConfig:
         final_frac: the share of the steps trained at `final_window`.
         precision: "auto" (bf16 where the device runs it natively, else fp32), "fp32" or
             "bf16" (`graphmoglow.precision`); a checkpoint stores what actually ran.
+        exclude: leave out of training and validation the clips whose name contains this
+            text ("" = none): the out-of-content study trains without a style, then fills it.
+            The normalisation statistics stay the prepared folder's.
     """
 
     preset: str = "paper"
@@ -95,6 +98,7 @@ class TrainConfig:
     final_window: int = 0
     final_frac: float = 0.25
     precision: str = "auto"
+    exclude: str = ""
 
 
 #: preset -> (model overrides, train overrides).  ``paper``: the paper's / MoGlow's values

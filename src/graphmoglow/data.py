@@ -87,6 +87,15 @@ class WindowIndex:
     def __getitem__(self, i: int) -> tuple[int, int]:
         return int(self.window_clip[i]), int(self.window_start[i])
 
+    def keep_clips(self, keep: np.ndarray) -> "WindowIndex":
+        """The same index with only the windows of the clips where `keep` (C,) is True."""
+        out = WindowIndex.__new__(WindowIndex)
+        out.window, out.stride, out.clip_lengths = self.window, self.stride, self.clip_lengths
+        out.counts = np.where(keep, self.counts, 0)
+        sel = np.asarray(keep, dtype=bool)[self.window_clip]
+        out.window_clip, out.window_start = self.window_clip[sel], self.window_start[sel]
+        return out
+
     @property
     def short_clips(self) -> np.ndarray:
         """Indices of clips shorter than the window (no window, kept for evaluation)."""
@@ -288,11 +297,14 @@ class PreparedData:
         """(N, W, D) float32 windows of a split, cm, not standardised."""
         return self.split(split)["clips"]
 
-    def window_dataset(self, split: str, window: int | None = None) -> WindowDataset:
+    def window_dataset(self, split: str, window: int | None = None, exclude: str = "") -> WindowDataset:
         """Lazy windows of a split, for training loops: the folder's (same order as
-        `windows`), or windows of `window` frames cut from the same clips with the same overlap."""
+        `windows`), or windows of `window` frames cut from the same clips with the same overlap;
+        without the clips whose name contains `exclude` (the out-of-content study) when given."""
         s = self.split(split)
         index = WindowIndex(s["clip_lengths"], window or self.window, float(self.meta["overlap"]))
+        if exclude:
+            index = index.keep_clips(np.array([exclude not in str(n) for n in s["clip_names"]], dtype=bool))
         return WindowDataset(s["frames"], s["clip_lengths"], index)
 
     def clips(self, split: str) -> list[np.ndarray]:

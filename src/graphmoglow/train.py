@@ -64,16 +64,17 @@ BUDGET_PROBE_STEPS = 30
 
 
 # -- data -------------------------------------------------------------------------------
-def training_windows(data: PreparedData, window: int = 0) -> tuple[WindowDataset, WindowDataset]:
+def training_windows(data: PreparedData, window: int = 0, exclude: str = "") -> tuple[WindowDataset, WindowDataset]:
     """Lazy training windows (of `window` frames, 0 = the folder's) and the folder's
-    validation windows, with the errors a user needs when the folder cannot train."""
-    train_ds = data.window_dataset("train", window or None)
+    validation windows (both without the clips named with `exclude`), with the errors a user
+    needs when the folder cannot train."""
+    train_ds = data.window_dataset("train", window or None, exclude)
     if len(train_ds) == 0:
         raise InputFileError(data.root / "train.npz",
                              "has no training windows (an evaluation-only folder, or every clip is shorter "
                              f"than the {window or data.window}-frame window): it can seed generation and feed "
                              "reconstruction, not train")
-    val = data.window_dataset("val")
+    val = data.window_dataset("val", None, exclude)
     if len(val) == 0:
         raise InputFileError(data.root / "val.npz", "has no windows (validation needs some)")
     return train_ds, val
@@ -171,7 +172,7 @@ def _setup(model_cfg: ModelConfig, train_cfg: TrainConfig, data_dir: str | Path,
     if world > 1 and not dist.is_initialized():
         dist.init_process_group("nccl" if dev.type == "cuda" else "gloo")
     data = load_prepared(data_dir)
-    train_ds, val_ds = training_windows(data, train_cfg.window)
+    train_ds, val_ds = training_windows(data, train_cfg.window, train_cfg.exclude)
     for w, split in ((train_cfg.window or data.window, "train"), (data.window, "val")):
         if w <= model_cfg.history:
             raise InputFileError(data.root / f"{split}.npz",
@@ -179,7 +180,8 @@ def _setup(model_cfg: ModelConfig, train_cfg: TrainConfig, data_dir: str | Path,
     random.seed(train_cfg.seed)
     np.random.seed(train_cfg.seed)
     torch.manual_seed(train_cfg.seed)
-    final_ds = data.window_dataset("train", train_cfg.final_window) if train_cfg.final_window else None
+    final_ds = (data.window_dataset("train", train_cfg.final_window, train_cfg.exclude)
+                if train_cfg.final_window else None)
     if final_ds is not None and len(final_ds) < final_batch_size(train_cfg, data.window):
         raise InputFileError(data.root / "train.npz", f"has {len(final_ds)} windows of final_window="
                              f"{train_cfg.final_window} frames, fewer than one batch")
@@ -212,7 +214,7 @@ def _resume_or_start(r: _Run, resume: bool) -> None:
         if diff:
             raise GraphMoGlowError(f"{last}: --resume with a different model config ({', '.join(diff)} differ)")
         for k, default in (("batch_size", None), ("seed", None), ("window", 0), ("final_window", 0),
-                           ("final_frac", 0.25)):
+                           ("final_frac", 0.25), ("exclude", "")):
             if ckpt["train_config"].get(k, default) != getattr(r.cfg, k):
                 raise GraphMoGlowError(f"{last}: --resume with a different {k} would not continue the same run")
         if r.cfg.time_budget_min > 0 and ckpt["train_config"].get("time_budget_min") == r.cfg.time_budget_min:

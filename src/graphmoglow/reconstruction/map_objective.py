@@ -5,6 +5,13 @@ in its metric, the bone-length prior), as a differentiable function of the hidde
 Where it sits: `map_optimise` crops the takes (`crops`), builds one `Objective` per batch with
 `build_objective` and steps Adam on it; the maths of each term is in `map_optimise`'s docstring.
 Everything is built on the model's device in its dtype (the joint anchor's quadratic in float64).
+
+A direction's likelihood term through which no gradient reaches a hidden entry -- every hidden
+entry of the batch lies in the first H frames of the crop (the last H for the reversed take),
+where it only conditions later frames, and that conditioning is held fixed (the "local"
+objective) -- is scored without autograd: its value still counts (the best iterate is chosen by
+the whole objective), its gradient is exactly zero, and its backward pass, most of an
+iteration's cost, is skipped (on the paper protocol, every hidden entry is such).
 """
 
 from __future__ import annotations
@@ -117,6 +124,21 @@ def _kept_conditioning(cfg: MapConfig, interior: np.ndarray, crop_hidden: np.nda
     return keep, keep.flip(1)  # the reversed take's entries
 
 
+#: whether `build_objective` scores a gradient-free direction without autograd (False: with it;
+#: the tests compare the two)
+SKIP_GRADIENT_FREE = True
+
+
+def gradient_free_directions(crop_hidden: np.ndarray, h: int, keep: Any, keep_rev: Any) -> tuple[bool, bool]:
+    """Whether no gradient reaches the hidden entries (B, L, M) of a batch through its forward,
+    and through its reversed, likelihood term: none lies at a scored frame (>= H of that
+    direction) and none is scored as conditioning."""
+    length = crop_hidden.shape[1]
+    forward = isinstance(keep, str) and keep == "none" and not crop_hidden[:, h:].any()
+    backward = isinstance(keep_rev, str) and keep_rev == "none" and not crop_hidden[:, : max(0, length - h)].any()
+    return forward, backward
+
+
 def _conditioning(x: torch.Tensor, kept: Any) -> torch.Tensor | None:
     """`history_from` for `model.log_prob`: None = x itself (every gradient kept)."""
     if isinstance(kept, str):
@@ -158,15 +180,21 @@ def build_objective(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np
     root_w = torch.as_tensor(np.sqrt(w), device=dev, dtype=dt)[..., None]  # (B, L, M, 1)
     lam, joint = _precisions(precision, cfg, mask, lambda g: g[rows, frames], b, length, m, dev, dt)
     keep, keep_rev = _kept_conditioning(cfg, interior[rows, frames], crop_hidden, b, length, d, m, dev)
+    no_grad = (gradient_free_directions(crop_hidden, model.history, keep, keep_rev) if SKIP_GRADIENT_FREE
+               else (False, False))
+
+    def term(seq: torch.Tensor, kept: Any, gradient_free: bool) -> torch.Tensor:
+        if gradient_free:
+            with torch.no_grad():
+                return model.log_prob(seq.detach()).sum(dim=1)
+        return model.log_prob(seq, history_from=_conditioning(seq, kept)).sum(dim=1)
 
     def objective(p: torch.Tensor) -> torch.Tensor:
         pose = torch.where(mask, p, obs)
         flat = pose.reshape(b, length, 3 * m)
-        fwd = torch.cat([flat, control], dim=-1)
-        total = model.log_prob(fwd, history_from=_conditioning(fwd, keep)).sum(dim=1)
+        total = term(torch.cat([flat, control], dim=-1), keep, no_grad[0])
         if rev_control is not None:
-            rev = torch.cat([flat.flip(1), rev_control], dim=-1)
-            total = total + model.log_prob(rev, history_from=_conditioning(rev, keep_rev)).sum(dim=1)
+            total = total + term(torch.cat([flat.flip(1), rev_control], dim=-1), keep_rev, no_grad[1])
         if anchored and joint is not None:  # 1/2 (W^1/2 d)^T Q (W^1/2 d) over each take's hidden entries
             q, take_of, entries = joint
             step = ((p - x0) * root_w).expand(b, length, m, 3)[entries].to(torch.float64)

@@ -284,7 +284,7 @@ def ascend(objective: Objective, cfg: MapConfig, record: tuple[int, ...]):
             snaps[it] = torch.where(mask, best, obs).detach().cpu().numpy()
         converged = (it >= cfg.min_steps and len(history) > cfg.patience
                      and (history[-1] - history[-1 - cfg.patience]) / n_hidden < cfg.tol)
-        if last or converged:
+        if last or converged or not obj.requires_grad:  # no gradient reaches a hidden entry: it stays
             break
         opt.zero_grad(set_to_none=True)
         (-obj.sum()).backward()
