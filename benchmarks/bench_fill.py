@@ -45,6 +45,8 @@ def main() -> None:
     p.add_argument("--map-workers", type=int, default=2)
     p.add_argument("--windows", type=int, default=0, help="use only the first N test windows (0 = all)")
     add_precision_arguments(p)
+    p.add_argument("--both-precisions", action="store_true",
+                   help="where bf16 is chosen, time map in fp32 too (which precision suits map on this CPU)")
     a = p.parse_args()
     numeric = resolve_precision(a.precision, "cpu")
     data = load_prepared(a.data)
@@ -65,16 +67,18 @@ def main() -> None:
         methods["gap"] = lambda x, h: reconstruct(gap, x, h, "gap", seed=0)
     if a.map != "none":
         mg, info = load_model(a.map)
-        cfg = chosen_map_config(mg, info, workers=a.map_workers, bf16=numeric == "bf16")
         filler = _carried_filler(info)
         methods["joint_gaussian"] = lambda x, h: filler.fill(x, h)
 
-        def run_map(x, h):
+        def run_map(x, h, bf16):
+            cfg = chosen_map_config(mg, info, workers=a.map_workers, bf16=bf16)
             metric = cfg.anchor_metric if cfg.uses_precision else None
             start, precision = fill_start(filler, x, h, metric)
             return reconstruct(mg, x, h, "map", start=start, map_config=cfg, start_precision=precision)
 
-        methods["map"] = run_map
+        methods["map"] = lambda x, h: run_map(x, h, numeric == "bf16")
+        if a.both_precisions and numeric == "bf16":  # the other precision too, in the same process
+            methods["map fp32"] = lambda x, h: run_map(x, h, False)
     rows = []
     for wl, (x, h) in workloads.items():
         for name, fill in methods.items():

@@ -388,3 +388,29 @@ def test_skipping_the_gradient_free_direction_changes_nothing(kind, monkeypatch)
     assert not np.array_equal(split(fast)[0][hidden], split(start)[0][hidden])  # it moved
     np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-5)
     np.testing.assert_allclose(rep_fast.final_objective, rep_slow.final_objective, rtol=1e-6)
+
+
+def test_batches_are_balanced_over_the_workers():
+    from graphmoglow.reconstruction.map_optimise import batch_slices
+
+    sizes = lambda *a: [s.stop - s.start for s in batch_slices(*a)]  # noqa: E731
+    assert sizes(174, 64, 1) == [58, 58, 58]
+    assert sizes(174, 64, 2) == [44, 44, 44, 42]  # two rounds of two, not 64 + 64 then 46
+    assert sizes(3, 64, 2) == [2, 1] and sizes(1, 64, 4) == [1]
+    covered = np.concatenate([np.arange(s.start, s.stop) for s in batch_slices(131, 16, 3)])
+    assert np.array_equal(covered, np.arange(131)) and len(batch_slices(131, 16, 3)) % 3 == 0
+
+
+def test_small_batches_run_in_fp32_even_when_bf16_is_asked(monkeypatch):
+    # bf16's fixed cost per call outweighs its faster arithmetic on a few takes: below
+    # BF16_MIN_BATCH takes a batch, map runs fp32 (the same result as asking for fp32).
+    from graphmoglow.reconstruction import map_optimise
+
+    model, data = tiny_model("mg")
+    clips, hidden, start = _take(model, data)
+    seen = []
+    monkeypatch.setattr(type(model), "set_bf16", lambda self, on: seen.append(on))
+    map_impute(model, clips, hidden, start, MapConfig(steps=1, bf16=True))
+    monkeypatch.setattr(map_optimise, "BF16_MIN_BATCH", 1)
+    map_impute(model, clips, hidden, start, MapConfig(steps=1, bf16=True))
+    assert seen[0] is False and seen[2] is True  # each call sets, then restores

@@ -118,8 +118,7 @@ def map_impute(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndar
         return _by_cluster(model, clips, hidden, start, cfg, record, start_precision, rows, own, out, report)
     starts, length = crops(hidden, h)
     bones = bone_pairs(model.skeleton.parents)
-    size = cfg.batch_size if cfg.workers == 1 else max(1, min(cfg.batch_size, -(-n // cfg.workers)))
-    slices = [slice(b0, min(n, b0 + size)) for b0 in range(0, n, size)]
+    slices = batch_slices(n, cfg.batch_size, cfg.workers)
 
     def run(sl: slice):
         if start_precision is None:
@@ -142,6 +141,17 @@ def map_impute(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndar
         report.iterations.append(iters)
         report.traces.append(trace)
     return out, report
+
+
+def batch_slices(n: int, batch_size: int, workers: int = 1) -> list[slice]:
+    """Consecutive batches of at most `batch_size` takes; with several workers, as many batches
+    as a multiple of `workers`, of equal sizes, so that no worker waits for another's
+    last batch (174 takes, 64 a batch, 2 workers: 4 x 44, not 64 + 64 + 46)."""
+    count = -(-n // batch_size)
+    if workers > 1:
+        count = min(n, -(-count // workers) * workers)
+    size = max(1, -(-n // max(1, count)))
+    return [slice(b0, min(n, b0 + size)) for b0 in range(0, n, size)]
 
 
 #: observed frames beyond twice the history that separate two gaps of a take for `map` to fill
@@ -192,17 +202,25 @@ def _by_cluster(model, clips, hidden, start, cfg, record, start_precision, rows,
     return out, report
 
 
+#: the batch size (takes) from which `map` keeps bf16 when asked for it: below, the fixed cost of
+#: casting the frozen weights at every call outweighs bf16's faster arithmetic, and the batches
+#: run in fp32 (benchmarks/bench_map_precision.py: batch 4 fp32 0.63x bf16's time, batch 16
+#: bf16 0.55-0.77x fp32's, AMX Xeon, one thread)
+BF16_MIN_BATCH = 12
+
+
 def _run_batches(model: Any, run: Any, slices: list[slice], cfg: MapConfig):
     """Yield (slice, `run(slice)`) for every batch, one after another or `cfg.workers` side by
     side (one torch thread each: torch releases the GIL inside its kernels), with the model
-    frozen in eval mode at `cfg.bf16` meanwhile; everything is restored afterwards."""
+    frozen in eval mode at `cfg.bf16` (fp32 where the batches are smaller than
+    `BF16_MIN_BATCH`) meanwhile; everything is restored afterwards."""
     was_training = model.training
     grads = [p.requires_grad for p in model.parameters()]
     model.eval()
     for p in model.parameters():
         p.requires_grad_(False)
     bf16_before = model.bf16
-    model.set_bf16(cfg.bf16)
+    model.set_bf16(cfg.bf16 and max(sl.stop - sl.start for sl in slices) >= BF16_MIN_BATCH)
     threads, pool = torch.get_num_threads(), None
     try:
         if cfg.workers == 1:
