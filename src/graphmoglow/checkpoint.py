@@ -120,7 +120,7 @@ def _check_entries(ckpt: dict, path: Path) -> None:
     for key in ("model_config", "skeleton", "model"):
         if not isinstance(ckpt[key], dict):
             raise InputFileError(path, f"checkpoint entry {key!r} is a {type(ckpt[key]).__name__}, expected a dict")
-    for key in ("train_config", "data", "map_settings", "map_start"):
+    for key in ("train_config", "data", "map_settings", "map_start", "ood_guard"):
         if ckpt.get(key) is not None and not isinstance(ckpt[key], dict):
             raise InputFileError(path, f"checkpoint entry {key!r} is a {type(ckpt[key]).__name__}, expected a dict")
     for key in ("mean", "std"):
@@ -172,7 +172,7 @@ def load_checkpoint(path: str | Path, map_location: Any = "cpu") -> tuple[Motion
     """(model in eval mode, info) from a checkpoint written by `graphmoglow train`.
 
     `info`: model_config, train_config, skeleton (dict), mean, std, step, best_val_nll,
-    data (meta summary), wall_s, map_settings and map_start (None unless shipped with them), path.
+    data (meta summary), wall_s, map_settings, map_start and ood_guard (None unless shipped with them), path.
     A damaged checkpoint, or one whose entries do not fit each other, raises `InputFileError`."""
     path = resolve_checkpoint(path)
     return loaded(read_checkpoint(path, map_location), path, map_location)
@@ -183,7 +183,7 @@ def loaded(ckpt: dict, path: Path, map_location: Any = "cpu") -> tuple[MotionFlo
     model = model_from(ckpt, path).to(placement_of(map_location))
     model.eval()
     info = {k: ckpt.get(k) for k in ("model_config", "train_config", "skeleton", "mean", "std", "step",
-                                     "best_val_nll", "data", "wall_s", "map_settings", "map_start")}
+                                     "best_val_nll", "data", "wall_s", "map_settings", "map_start", "ood_guard")}
     info["path"] = str(path)
     return model, info
 
@@ -195,7 +195,8 @@ def placement_of(map_location: Any) -> Any:
 
 def export_weights(src: str | Path, dst: str | Path, dtype: torch.dtype = torch.bfloat16,
                    inference: Optional[dict] = None, map_settings: Optional[dict] = None,
-                   map_start: Optional[dict] = None, data: Optional[dict] = None) -> dict:
+                   map_start: Optional[dict] = None, data: Optional[dict] = None,
+                   ood_guard: Optional[dict] = None) -> dict:
     """A shippable copy of a checkpoint: configs, skeleton, standardisation, step, best
     validation NLL, data summary, wall time and the weights -- no optimiser, schedule or RNG
     state.  The coupling networks' weights (LSTMs, S-GCNs, output layers: ~97 % of the
@@ -210,7 +211,9 @@ def export_weights(src: str | Path, dst: str | Path, dtype: torch.dtype = torch.
     used, and `reconstruction.map_config.check_map_settings` before shipping).  `map_start`:
     ``{"name": baseline, "arrays": {name: array}}``, a fitted start (its `to_arrays(compact=True)`),
     kept as ``map_start`` so that ``map`` needs no training data; `data`: entries added to the
-    data summary (``bone_length_cm``: the training split's bone lengths).
+    data summary (``bone_length_cm``: the training split's bone lengths); `ood_guard`: the
+    reference of `map`'s out-of-content guard (`reconstruction.guard.guard_reference`).  What is
+    not given is kept from `src` (so a shipped file can be re-exported onto itself with a new entry).
     Returns the written file's step, size in bytes and weights dtype."""
     ckpt = read_checkpoint(src)
     allowed = {"mask_fill"}
@@ -238,6 +241,9 @@ def export_weights(src: str | Path, dst: str | Path, dtype: torch.dtype = torch.
         out["map_start"] = ckpt.get("map_start")
     if data:
         out["data"] = {**(out.get("data") or {}), **data}
+    if ood_guard is not None and not (isinstance(ood_guard, dict) and isinstance(ood_guard.get("quantiles"), dict)):
+        raise GraphMoGlowError("ood_guard must be {'quantiles': {q: typicality}, ...}")
+    out["ood_guard"] = ood_guard if ood_guard is not None else ckpt.get("ood_guard")
     out.update(model=weights, optimizer=None, scheduler=None, rng=None,
                weights_dtype=f"{str(dtype).replace('torch.', '')} (coupling networks), float32 (the rest)")
     save_with(Path(dst), lambda tmp: torch.save(out, tmp))

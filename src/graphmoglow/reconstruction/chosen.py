@@ -36,6 +36,11 @@ BASELINE_PARAMS: dict[str, dict] = {
 # experiments/choose_map.py, Bandai val, 2026-12-15 (round 6): the joint Gaussian with its chosen window and ridge
 MAP_START = "joint_gaussian:half_width=12,ridge_cm2=1e-4"
 
+#: `map`'s out-of-content guard (`guard.py`): a take whose typicality lies below this quantile of
+#: the checkpoint's validation reference keeps its start; 0 = off.
+# provisional (round 10): set before experiments/choose_guard.py ran
+GUARD_QUANTILE = 0.05
+
 #: Draws a GapFlow fill (`gapfill.gap_fill`) averages.
 # provisional (round 9): set before the validation study experiments/choose_gap.py ran
 GAP_SAMPLES = 16

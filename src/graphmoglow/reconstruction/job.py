@@ -188,6 +188,25 @@ def _map_inputs(cfg: ReconstructConfig, map_cfg: MapConfig, clips: np.ndarray, h
     return None, None
 
 
+def _guard(model: Any, info: dict, map_cfg: MapConfig, hidden: np.ndarray, filled: np.ndarray,
+           start: np.ndarray | None) -> dict:
+    """`map`'s out-of-content guard (`guard.apply_guard`) where the checkpoint carries its
+    reference and `map` had a start: the takes it fires on keep the start.  What it did, with the
+    (possibly) guarded fill under ``filled``."""
+    from .chosen import GUARD_QUANTILE
+    from .guard import apply_guard
+
+    q = GUARD_QUANTILE if map_cfg.guard is None else map_cfg.guard
+    reference = info.get("ood_guard")
+    if not q or reference is None or start is None:
+        why = "off" if not q else ("the checkpoint carries no reference" if reference is None else "no start")
+        return {"filled": filled, "applied": False, "why": why}
+    out, fires, tau = apply_guard(model, hidden, filled, start, reference, q)
+    return {"filled": out, "applied": True, "quantile": q, "threshold": reference["quantiles"][f"{q:g}"],
+            "fired": int(fires.sum()), "takes": int(len(fires)),
+            "typicality": [None if not np.isfinite(v) else round(float(v), 4) for v in tau[:100]]}
+
+
 def _to_model_proportions(clips: np.ndarray, hidden: np.ndarray, take_skel: Skeleton, skeleton: Skeleton,
                           model: Any, info: dict, source: str):
     """The take in the model's proportions (`retarget`), and what brings a fill back."""
@@ -237,6 +256,9 @@ def reconstruct_file(cfg: ReconstructConfig) -> Path:
     extras: dict = {}
     out = reconstruct(model, work, hidden, procedure, samples, cfg.combine, cfg.seed, start, map_cfg,
                       precision, extras=extras)
+    guard_report = _guard(model, info, map_cfg, hidden, out, start) if procedure == "map" else None
+    if guard_report is not None:
+        out = guard_report.pop("filled")
     spread = extras.get("spread")
     if spread is not None and not prop.identity:
         spread = spread / prop.scale
@@ -256,6 +278,7 @@ def reconstruct_file(cfg: ReconstructConfig) -> Path:
     if procedure == "map":  # what ran: the --map-set values over the checkpoint's / kind's chosen ones
         extra["map"] = {k: v for k, v in asdict(map_cfg).items() if k != "progress"}
         extra["map_start_from"] = "checkpoint" if _carried_start(cfg, info) else (cfg.data or "fill")
+        extra["ood_guard"] = guard_report
     if cfg.foot_lock:
         from ..footlock import foot_lock
 
@@ -348,6 +371,11 @@ def reconstruct_command(args: argparse.Namespace) -> int:
     print(f"{msg} -> {path}")
     if seq.header.get("per_joint_error_cm"):
         print("per joint (cm): " + ", ".join(f"{k} {v:.2f}" for k, v in seq.header["per_joint_error_cm"].items()))
+    guard = seq.header.get("ood_guard") or {}
+    if guard.get("fired"):
+        print(f"out-of-content guard: {guard['fired']} of {guard['takes']} takes look unlike the model's training "
+              f"motion (typicality below its validation {guard['quantile']:g}-quantile, {guard['threshold']:.3f} "
+              "nats/coordinate): they keep map's start, the joint Gaussian's fill (--map-set guard=0: off)")
     if seq.header.get("retarget"):
         r = seq.header["retarget"]
         print(f"take of skeleton {seq.header['skeleton_of_take']} scaled by {r['scale']:.3f} to the model's; "

@@ -61,6 +61,10 @@ class MapConfig:
             whose kernels are too small to share (benchmarks/bench_map.py).
         bf16: bfloat16 autocast in the model's LSTMs / graph convolutions.
         progress: a tqdm bar over batches.
+        guard: the out-of-content guard's quantile (`guard.py`): a take the model finds less
+            familiar than this share of its validation windows keeps its start; None =
+            `chosen.GUARD_QUANTILE`, 0 = off.  `map_impute` does not read it: the job applies the
+            guard, with the reference the checkpoint carries (``ood_guard``).
     """
 
     steps: int = 60
@@ -80,6 +84,7 @@ class MapConfig:
     workers: int = 1
     bf16: bool = False
     progress: bool = False
+    guard: float | None = None
 
     @property
     def uses_precision(self) -> bool:
@@ -103,6 +108,8 @@ class MapConfig:
             raise GraphMoGlowError("map prior weights must be >= 0")
         if self.min_gap < 0:
             raise GraphMoGlowError("map min_gap must be >= 0 frames")
+        if self.guard is not None and not 0 <= self.guard < 1:
+            raise GraphMoGlowError(f"map guard is a quantile in [0, 1), got {self.guard}")
 
 
 @dataclass

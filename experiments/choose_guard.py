@@ -1,0 +1,97 @@
+"""Choose `map`'s out-of-content guard (issue 22) from `out_of_content.py --map --details` runs.
+
+For an MG trained without one content (``train --set exclude=TEXT``): the per-window errors of
+the joint Gaussian (``map``'s start) and of ``map`` on the left-out content and on the kept
+clips' validation windows (two ``--details`` files), and each window's typicality
+(`reconstruction.guard.typicality`, on the take as the joint Gaussian fills it).  The reference
+is `guard.guard_reference` on the validation windows (paper-protocol masks, every setting
+pooled, as shipping computes it).  For every quantile of `guard.QUANTILES`: where the guard fires,
+the window keeps the Gaussian's fill; printed per setting, out of content and in content:
+map / JG and guarded / JG, and how often it fired.
+
+    python experiments/choose_guard.py --data prepared/bandai --exclude elderly \
+        --checkpoint out/ooc/mg_no_elderly/best.pt --ooc out/ooc/elderly.npz --in out/ooc/elderly_in.npz \
+        --every 2 --out docs/results/guard_elderly.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from graphmoglow.atomic import save_json
+from graphmoglow.checkpoint import load_checkpoint
+from graphmoglow.data import load_prepared
+from graphmoglow.gap_train import kept_clips
+from graphmoglow.masks import protocol_mask
+from graphmoglow.reconstruction import MAP_START, fit_baseline, parse_start
+from graphmoglow.reconstruction.guard import QUANTILES, guard_fires, guard_reference, typicality
+
+JOINTS = ("right_arm", "left_leg", "right_arm+left_leg", "random4")
+
+
+def windows_of(data, exclude: str, in_content: bool, every: int) -> np.ndarray:
+    """The windows `out_of_content.py` filled: the left-out clips' training windows, or the
+    kept clips' validation windows."""
+    if in_content:
+        w = data.windows("val")[kept_clips(data, "val", exclude)[data.split("val")["window_clip"]]]
+    else:
+        w = data.windows("train")[~kept_clips(data, "train", exclude)[data.split("train")["window_clip"]]]
+    return w[::every].astype(np.float32)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--exclude", required=True)
+    ap.add_argument("--checkpoint", required=True)
+    ap.add_argument("--ooc", required=True, help="details npz of the left-out content")
+    ap.add_argument("--in", dest="inc", required=True, help="details npz of the kept clips' validation windows")
+    ap.add_argument("--every", type=int, default=2)
+    ap.add_argument("--reference", help="a reference JSON to judge by instead of this model's own (a check)")
+    ap.add_argument("--out", required=True)
+    a = ap.parse_args()
+    data = load_prepared(a.data)
+    model, _ = load_checkpoint(a.checkpoint)
+    model.set_bf16(False)
+    name, kw = parse_start(MAP_START)
+    jg = fit_baseline(name, [c for c, k in zip(data.clips("train"), kept_clips(data, "train", a.exclude)) if k], kw)
+    sets = {}
+    for label, path, inside in (("out of content", a.ooc, False), ("in content", a.inc, True)):
+        det = np.load(path)
+        w = windows_of(data, a.exclude, inside, a.every)
+        for key in sorted({k.rsplit("/", 1)[0] for k in det.files}):
+            kind, joints = key.split("/")
+            hidden = protocol_mask(joints, data.skeleton, len(w), w.shape[1], model.history, kind, data.fps, 1)
+            tau = typicality(model, jg.fill(w, hidden), hidden)
+            sets[(label, key)] = {"tau": tau, "hidden": hidden, "jg": det[f"{key}/jg_error"], "map": det[f"{key}/map_error"]}
+    in_keys = [k for (lab, k) in sets if lab == "in content" and k.startswith("paper/")]
+    ref_w = windows_of(data, a.exclude, True, a.every)
+    hid = np.concatenate([sets[("in content", k)]["hidden"] for k in in_keys])
+    reference = (guard_reference(model, np.concatenate([jg.fill(ref_w, sets[("in content", k)]["hidden"]) for k in in_keys]), hid)
+                 if not a.reference else __import__("json").loads(Path(a.reference).read_text()))
+    rows = []
+    for q in (0.0,) + QUANTILES:
+        for (label, key), s in sets.items():
+            fires = guard_fires(s["tau"], reference, q) if q else np.zeros(len(s["tau"]), bool)
+            guarded = np.where(fires, s["jg"], s["map"])
+            rows.append({"quantile": q, "windows": label, "setting": key, "jg_cm": float(s["jg"].mean()),
+                         "map_cm": float(s["map"].mean()), "guarded_cm": float(guarded.mean()),
+                         "fired": float(fires.mean()), "n": int(len(fires))})
+    print(f"reference (in-content validation, paper masks): {reference}")
+    print("| quantile | windows | setting | JG cm | map / JG | guarded / JG | fired |\n|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['quantile']:g} | {r['windows']} | {r['setting']} | {r['jg_cm']:.3f} | {r['map_cm'] / r['jg_cm']:.3f} | "
+              f"{r['guarded_cm'] / r['jg_cm']:.3f} | {100 * r['fired']:.0f} % |")
+    tau_summary = {f"{lab}/{k}": [float(np.nanmedian(s["tau"])), float(np.nanquantile(s["tau"], 0.1))]
+                   for (lab, k), s in sets.items()}
+    save_json(Path(a.out), {"command": " ".join(["python", *sys.argv]), "exclude": a.exclude, "reference": reference,
+                            "typicality_median_q10": tau_summary, "rows": rows})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,88 @@
+"""`map`'s out-of-content guard: a take whose visible motion the model finds unfamiliar keeps its
+start (the joint Gaussian's fill), because there the flow's density pulls a fill away from the
+truth (issue 22: out of content, `map` was 1.18x its own start).
+
+Where it sits: `job.reconstruct_file` (and the experiments) call `apply_guard` after `map`; the
+reference it compares with travels in the checkpoint (``ood_guard`` in its info, written by
+`guard_reference` at shipping time, `checkpoint.export_weights`), so the guard needs no data.
+
+The statistic, `typicality`: the flow's mean log-likelihood (nats per pose coordinate) of the
+take's frames that are observed together with their whole history -- the part of the take the
+model sees undisturbed.  The reference: its quantiles on the model's own validation windows
+(each with the same mask, so the frames scored are alike).  A take below the reference's
+``quantile`` keeps its start; the quantile was chosen on one left-out content (the Bandai-2
+"elderly" style, `experiments/out_of_content.py`) and checked on another ("run").
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..errors import GraphMoGlowError
+
+#: the reference quantiles a checkpoint keeps (the guard's threshold is one of them)
+QUANTILES = (0.01, 0.02, 0.05, 0.1, 0.2, 0.5)
+
+
+def typicality(model: Any, clips: np.ndarray, hidden: np.ndarray, batch: int = 64) -> np.ndarray:
+    """(N,) the flow's mean log-likelihood (nats per pose coordinate) of each take's frames that
+    are observed with their whole history; NaN for a take with no such frame.  `clips` (N, T, D)
+    is the take with its hidden entries filled by the start (they still reach the scored frames
+    through the couplings' recurrent state, so they must be plausible values, not zeros)."""
+    import torch
+
+    h = model.history
+    n, t_len, _ = clips.shape
+    seen = ~np.asarray(hidden, dtype=bool).any(axis=-1)  # (N, T) frames with nothing hidden
+    if t_len <= h:
+        return np.full(n, np.nan)
+    run = np.stack([seen[:, t - h : t + 1].all(axis=1) for t in range(h, t_len)], axis=1)  # (N, T - H)
+    total = np.zeros(n)
+    dev, dt = model.mean.device, model.mean.dtype
+    if not np.isfinite(clips).all():
+        raise GraphMoGlowError("typicality needs a complete take (hidden entries filled)")
+    with torch.no_grad():
+        for b0 in range(0, n, batch):
+            x = torch.as_tensor(clips[b0 : b0 + batch], device=dev, dtype=dt)
+            logp = model.log_prob(x).double().cpu().numpy()
+            total[b0 : b0 + batch] = (logp * run[b0 : b0 + batch]).sum(axis=1)
+    count = run.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, total / np.maximum(count, 1) / model.pose_dim, np.nan)
+
+
+def guard_reference(model: Any, windows: np.ndarray, hidden: np.ndarray) -> dict:
+    """The reference a checkpoint keeps: quantiles of `typicality` on validation `windows` under
+    `hidden` (the masks of the settings it was chosen on)."""
+    tau = typicality(model, windows, hidden)
+    tau = tau[np.isfinite(tau)]
+    if not len(tau):
+        raise GraphMoGlowError("guard reference: no validation window has a frame observed with its history")
+    return {"quantiles": {f"{q:g}": float(np.quantile(tau, q)) for q in QUANTILES}, "n_windows": int(len(tau))}
+
+
+def guard_fires(tau: np.ndarray, reference: dict, quantile: float) -> np.ndarray:
+    """(N,) bool: the takes whose typicality lies below the reference's `quantile` (NaN: a take
+    with nothing to judge by never fires)."""
+    key = f"{quantile:g}"
+    if key not in reference.get("quantiles", {}):
+        raise GraphMoGlowError(f"the guard reference has no quantile {key} (it has {', '.join(reference['quantiles'])})")
+    return np.nan_to_num(np.asarray(tau, dtype=np.float64), nan=np.inf) < reference["quantiles"][key]
+
+
+def apply_guard(model: Any, hidden: np.ndarray, filled: np.ndarray, start: np.ndarray,
+                reference: dict, quantile: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`filled` with the takes the guard fires on set back to `start` (hidden entries only), the
+    (N,) bool of those takes and their (N,) typicality (judged on the take as `start` fills it)."""
+    tau = typicality(model, start, hidden)
+    fires = guard_fires(tau, reference, quantile)
+    out = filled.copy()
+    if fires.any():
+        m = hidden.shape[-1]
+        pose, first = out[..., : 3 * m].reshape(*out.shape[:2], m, 3), start[..., : 3 * m].reshape(*start.shape[:2], m, 3)
+        mask = hidden & fires[:, None, None]
+        pose[mask] = first[mask]
+        out[..., : 3 * m] = pose.reshape(*out.shape[:2], 3 * m)
+    return out, fires, tau
