@@ -4,8 +4,8 @@ For an MG trained without one content (``train --set exclude=TEXT``): the per-wi
 the joint Gaussian (``map``'s start) and of ``map`` on the left-out content and on the kept
 clips' validation windows (two ``--details`` files), and each window's typicality
 (`reconstruction.guard.typicality`, on the take as the joint Gaussian fills it).  The reference
-is `guard.guard_reference` on the validation windows (paper-protocol masks, every setting
-pooled, as shipping computes it).  For every quantile of `guard.QUANTILES`: where the guard fires,
+is `guard.validation_reference` on all the kept clips' validation windows (paper-protocol masks,
+every marker set pooled), as shipping computes it.  For every quantile of `guard.QUANTILES`: where the guard fires,
 the window keeps the Gaussian's fill; printed per setting, out of content and in content:
 map / JG and guarded / JG, and how often it fired.
 
@@ -28,7 +28,7 @@ from graphmoglow.data import load_prepared
 from graphmoglow.gap_train import kept_clips
 from graphmoglow.masks import protocol_mask
 from graphmoglow.reconstruction import MAP_START, fit_baseline, parse_start
-from graphmoglow.reconstruction.guard import QUANTILES, guard_fires, guard_reference, typicality
+from graphmoglow.reconstruction.guard import QUANTILES, guard_fires, typicality, validation_reference
 
 JOINTS = ("right_arm", "left_leg", "right_arm+left_leg", "random4")
 
@@ -51,7 +51,6 @@ def main() -> int:
     ap.add_argument("--ooc", required=True, help="details npz of the left-out content")
     ap.add_argument("--in", dest="inc", required=True, help="details npz of the kept clips' validation windows")
     ap.add_argument("--every", type=int, default=2)
-    ap.add_argument("--reference", help="a reference JSON to judge by instead of this model's own (a check)")
     ap.add_argument("--out", required=True)
     a = ap.parse_args()
     data = load_prepared(a.data)
@@ -68,11 +67,7 @@ def main() -> int:
             hidden = protocol_mask(joints, data.skeleton, len(w), w.shape[1], model.history, kind, data.fps, 1)
             tau = typicality(model, jg.fill(w, hidden), hidden)
             sets[(label, key)] = {"tau": tau, "hidden": hidden, "jg": det[f"{key}/jg_error"], "map": det[f"{key}/map_error"]}
-    in_keys = [k for (lab, k) in sets if lab == "in content" and k.startswith("paper/")]
-    ref_w = windows_of(data, a.exclude, True, a.every)
-    hid = np.concatenate([sets[("in content", k)]["hidden"] for k in in_keys])
-    reference = (guard_reference(model, np.concatenate([jg.fill(ref_w, sets[("in content", k)]["hidden"]) for k in in_keys]), hid)
-                 if not a.reference else __import__("json").loads(Path(a.reference).read_text()))
+    reference = validation_reference(model, windows_of(data, a.exclude, True, 1), data.skeleton, data.fps, jg)
     rows = []
     for q in (0.0,) + QUANTILES:
         for (label, key), s in sets.items():

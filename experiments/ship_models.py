@@ -4,10 +4,14 @@ For each ``KIND=RUN`` (RUN/best.pt of `graphmoglow train`): `checkpoint.export_w
 the coupling networks in bfloat16, ``mask_fill`` "mean" (round 2's validation choice), the
 kind's `map` settings (`reconstruction.chosen.MAP_SETTINGS`), the `map` start fitted on the
 prepared folder's training split (`reconstruction.chosen.MAP_START`, the joint Gaussian, in its
-compact float32 form) and the training split's bone lengths (for takes of other skeletons).
-Then the exact NLL on the validation and test splits.  Last line: JSON.
+compact float32 form), the training split's bone lengths (for takes of other skeletons) and the
+reference of `map`'s out-of-content guard (`reconstruction.guard.validation_reference` on the
+validation split).  Then the exact NLL on the validation and test splits.  Last line: JSON.
+``--guard-only`` re-exports the shipped files onto themselves with a fresh guard reference
+(nothing else changes; no NLL).
 
     python experiments/ship_models.py --data prepared/bandai mg=out/long/mg stmg=out/long/stmg
+    python experiments/ship_models.py --data prepared/bandai --guard-only mg stmg
 """
 
 from __future__ import annotations
@@ -20,12 +24,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from graphmoglow.checkpoint import export_weights
+from graphmoglow.checkpoint import export_weights, load_checkpoint
 from graphmoglow.data import load_prepared
 from graphmoglow.evaluate import nll_of
 from graphmoglow.metrics.bones import reference_lengths
 from graphmoglow.precision import cpu_name
 from graphmoglow.reconstruction.chosen import MAP_SETTINGS, MAP_START
+from graphmoglow.reconstruction.guard import validation_reference
 from graphmoglow.reconstruction.map_config import check_map_settings
 from graphmoglow.reconstruction.starts import fit_baseline, parse_start
 
@@ -36,8 +41,14 @@ def main() -> None:
     ap.add_argument("--data", required=True, help="the prepared folder the runs were trained on")
     ap.add_argument("--models", default="models", help="where the shipped files go")
     ap.add_argument("--start-cache", help="npz of the fitted start: read if it exists, else written (refits take minutes)")
+    ap.add_argument("--guard-only", action="store_true", help="only refresh the shipped files' guard reference")
     a = ap.parse_args()
     data = load_prepared(a.data)
+    if a.guard_only:
+        for kind in a.runs:
+            dst = Path(a.models) / f"{kind}-bandai2.pt"
+            print(kind, json.dumps(_refresh_guard(dst, data)), flush=True)
+        return
     train = data.clips("train")
     t0 = time.perf_counter()
     name, params = parse_start(MAP_START)
@@ -58,10 +69,25 @@ def main() -> None:
         dst = Path(a.models) / f"{kind}-bandai2.pt"
         written = export_weights(Path(run) / "best.pt", dst, torch.bfloat16, {"mask_fill": "mean"},
                                  map_settings=MAP_SETTINGS[kind], map_start=start, data={"bone_length_cm": bones})
+        guard = _refresh_guard(dst, data)
         nll = {s: nll_of(str(dst), a.data, s, precision="fp32")["nats_per_dim"] for s in ("val", "test")}
-        out["models"][kind] = {**written, "nll_nats_per_dim": nll, "mb": round(written["bytes"] / 2**20, 2)}
+        out["models"][kind] = {**written, "nll_nats_per_dim": nll, "mb": round(written["bytes"] / 2**20, 2),
+                               "ood_guard": guard}
         print(kind, json.dumps(out["models"][kind]), flush=True)
     print(json.dumps(out))
+
+
+def _refresh_guard(dst: Path, data) -> dict:
+    """Compute the shipped model's guard reference (its carried start fills the validation windows)
+    and re-export the file onto itself with it; returns the reference."""
+    from graphmoglow.reconstruction.starts import baseline_from_arrays
+
+    model, info = load_checkpoint(dst)
+    carried = info["map_start"]
+    filler = baseline_from_arrays(carried["name"], {k: np.asarray(v) for k, v in carried["arrays"].items()})
+    reference = validation_reference(model, data.windows("val").astype(np.float32), data.skeleton, data.fps, filler)
+    export_weights(dst, dst, torch.bfloat16, ood_guard=reference)
+    return reference
 
 
 if __name__ == "__main__":

@@ -63,6 +63,23 @@ def guard_reference(model: Any, windows: np.ndarray, hidden: np.ndarray) -> dict
     return {"quantiles": {f"{q:g}": float(np.quantile(tau, q)) for q in QUANTILES}, "n_windows": int(len(tau))}
 
 
+#: the masks a reference is computed under: the paper protocol (hidden in the first H frames) for
+#: each of these marker sets, pooled (`masks.protocol_mask`, seed 1)
+REFERENCE_SETTINGS = ("right_arm", "left_leg", "right_arm+left_leg", "random4")
+
+
+def validation_reference(model: Any, windows: np.ndarray, skeleton: Any, fps: float, start_filler: Any) -> dict:
+    """`guard_reference` on validation `windows` (N, T, D) under `REFERENCE_SETTINGS`' paper-protocol
+    masks, each take filled by `start_filler` (the fill `map` starts from) -- what shipping stores
+    and `experiments/choose_guard.py` judges by."""
+    from ..masks import protocol_mask
+
+    n, t_len, _ = windows.shape
+    masks = [protocol_mask(s, skeleton, n, t_len, model.history, "paper", fps, 1) for s in REFERENCE_SETTINGS]
+    filled = np.concatenate([start_filler.fill(windows, h) for h in masks])
+    return guard_reference(model, filled, np.concatenate(masks))
+
+
 def guard_fires(tau: np.ndarray, reference: dict, quantile: float) -> np.ndarray:
     """(N,) bool: the takes whose typicality lies below the reference's `quantile` (NaN: a take
     with nothing to judge by never fires)."""
