@@ -4,7 +4,9 @@ Methods: linear / cubic interpolation, PCA, the per-frame and the spatio-tempora
 Gaussian, its joint (whole-take) form, time-delay PCA (all fitted on train), and per model `fill`
 (8 candidates, mean) and `map` (`reconstruction.chosen_map_config` per model, from
 `reconstruction.chosen.MAP_START`, the joint Gaussian; where a
-model's default is 0 steps, `map` returns its start and is not rerun).  Settings: the paper's protocol
+model's default is 0 steps, `map` returns its start and is not rerun; where the checkpoint
+carries an out-of-content guard, `map` is guarded as ``reconstruct``'s default is, and the row
+says how many windows it set back).  Settings: the paper's protocol
 (hidden in the first H frames), gaps of 0.25 / 0.5 / 1 / 2 s centred in the window, and random
 dropouts (``random:RATE:MEANLEN``), each for the right arm, the left leg, both and 4 random
 markers (`masks.protocol_mask`).  Per cell (`metrics.reconstruction.reconstruction_scores`, the
@@ -35,7 +37,8 @@ import torch
 
 from graphmoglow.atomic import save_json
 from graphmoglow.gapflow_io import load_model
-from graphmoglow.reconstruction.chosen import GAP_SAMPLES
+from graphmoglow.reconstruction.chosen import GAP_SAMPLES, GUARD_QUANTILE
+from graphmoglow.reconstruction.guard import apply_guard
 from graphmoglow.data import load_prepared
 from graphmoglow.masks import protocol_mask
 from graphmoglow.metrics.reconstruction import reconstruction_scores
@@ -216,7 +219,13 @@ def main() -> int:
                         starts[metric] = fill_start(start_filler, truth, hidden, metric)
                     start, precision = starts[metric]
                     filled, _ = map_impute(model, truth, hidden, start, cfg, start_precision=precision)
-                    add(kind, joints, "map", name, score(filled, truth, hidden, skel, fps), time.perf_counter() - t0)
+                    fired = None
+                    q = GUARD_QUANTILE if cfg.guard is None else cfg.guard
+                    if info.get("ood_guard") and q:  # as reconstruct's default: the checkpoint's guard
+                        filled, fires, _ = apply_guard(model, hidden, filled, start, info["ood_guard"], q)
+                        fired = int(fires.sum())
+                    add(kind, joints, "map", name, {**score(filled, truth, hidden, skel, fps), "guard_fired": fired},
+                        time.perf_counter() - t0)
             save()
     print(render(json.loads(out.read_text())))
     return 0
