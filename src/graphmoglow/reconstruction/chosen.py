@@ -38,8 +38,9 @@ MAP_START = "joint_gaussian:half_width=12,ridge_cm2=1e-4"
 
 #: `map`'s out-of-content guard (`guard.py`): a take whose typicality lies below this quantile of
 #: the checkpoint's validation reference keeps its start; 0 = off.
-# provisional (round 10): set before experiments/choose_guard.py ran
-GUARD_QUANTILE = 0.05
+# experiments/choose_guard.py, Bandai val + the left-out "elderly" training clips, 2026-12-18 (round 10): every
+# quantile caught every elderly window; 0.01 is the largest costing <= 2 % in content in every setting
+GUARD_QUANTILE = 0.01
 
 #: Draws a GapFlow fill (`gapfill.gap_fill`) averages.
 # provisional (round 9): set before the validation study experiments/choose_gap.py ran
