@@ -50,7 +50,8 @@ def main() -> int:
     ap.add_argument("--checkpoint", required=True)
     ap.add_argument("--ooc", required=True, help="details npz of the left-out content")
     ap.add_argument("--in", dest="inc", required=True, help="details npz of the kept clips' validation windows")
-    ap.add_argument("--every", type=int, default=2)
+    ap.add_argument("--every", type=int, default=2, help="every k-th window of the left-out content, as filled")
+    ap.add_argument("--every-in", type=int, help="every k-th validation window, as filled (default: --every)")
     ap.add_argument("--out", required=True)
     a = ap.parse_args()
     data = load_prepared(a.data)
@@ -61,7 +62,7 @@ def main() -> int:
     sets = {}
     for label, path, inside in (("out of content", a.ooc, False), ("in content", a.inc, True)):
         det = np.load(path)
-        w = windows_of(data, a.exclude, inside, a.every)
+        w = windows_of(data, a.exclude, inside, (a.every_in or a.every) if inside else a.every)
         for key in sorted({k.rsplit("/", 1)[0] for k in det.files}):
             kind, joints = key.split("/")
             hidden = protocol_mask(joints, data.skeleton, len(w), w.shape[1], model.history, kind, data.fps, 1)
