@@ -65,7 +65,10 @@ def test_reconstruct_applies_the_guard_the_checkpoint_carries_and_guard_0_turns_
     from graphmoglow.io.sequence import load_sequence
 
     ship, src, data = _shipped_like(tmp_path, with_start=True)
-    export_weights(ship, ship, ood_guard={"quantiles": {"0.05": 1e9}, "n_windows": 1})  # every take "unfamiliar"
+    from graphmoglow.reconstruction.chosen import GUARD_QUANTILE
+
+    every = {"quantiles": {f"{GUARD_QUANTILE:g}": 1e9}, "n_windows": 1}  # every take "unfamiliar"
+    export_weights(ship, ship, ood_guard=every)
     args = ["reconstruct", "--checkpoint", str(ship), "--input", str(src), "--mask", "right_arm", "--map-set",
             "steps=3", "--precision", "fp32"]
     assert main(args + ["--out", str(tmp_path / "guarded.npz")]) == 0
