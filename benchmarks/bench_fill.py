@@ -45,6 +45,8 @@ def main() -> None:
     p.add_argument("--map-workers", type=int, default=2)
     p.add_argument("--windows", type=int, default=0, help="use only the first N test windows (0 = all)")
     add_precision_arguments(p)
+    p.add_argument("--map-batches", default="", help="comma-separated MapConfig.batch_size values to time "
+                                                     "beside the default (map only)")
     p.add_argument("--both-precisions", action="store_true",
                    help="where bf16 is chosen, time map in fp32 too (which precision suits map on this CPU)")
     a = p.parse_args()
@@ -70,8 +72,8 @@ def main() -> None:
         filler = _carried_filler(info)
         methods["joint_gaussian"] = lambda x, h: filler.fill(x, h)
 
-        def run_map(x, h, bf16):
-            cfg = chosen_map_config(mg, info, workers=a.map_workers, bf16=bf16)
+        def run_map(x, h, bf16, batch=None):
+            cfg = chosen_map_config(mg, info, workers=a.map_workers, bf16=bf16, batch_size=batch)
             metric = cfg.anchor_metric if cfg.uses_precision else None
             start, precision = fill_start(filler, x, h, metric)
             return reconstruct(mg, x, h, "map", start=start, map_config=cfg, start_precision=precision)
@@ -79,6 +81,8 @@ def main() -> None:
         methods["map"] = lambda x, h: run_map(x, h, numeric == "bf16")
         if a.both_precisions and numeric == "bf16":  # the other precision too, in the same process
             methods["map fp32"] = lambda x, h: run_map(x, h, False)
+        for size in (int(v) for v in a.map_batches.split(",") if v):
+            methods[f"map batch {size}"] = lambda x, h, size=size: run_map(x, h, numeric == "bf16", size)
     rows = []
     for wl, (x, h) in workloads.items():
         for name, fill in methods.items():
