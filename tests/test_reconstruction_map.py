@@ -414,3 +414,6 @@ def test_small_batches_run_in_fp32_even_when_bf16_is_asked(monkeypatch):
     monkeypatch.setattr(map_optimise, "BF16_MIN_BATCH", 1)
     map_impute(model, clips, hidden, start, MapConfig(steps=1, bf16=True))
     assert seen[0] is False and seen[2] is True  # each call sets, then restores
+    monkeypatch.undo()
+    _, rep = map_impute(model, clips, hidden, start, MapConfig(steps=1, bf16=True))
+    assert rep.bf16 is False  # the report says what ran

@@ -52,7 +52,8 @@ def reconstruct(
         start_precision: ``map`` only: what the anchor metric reads -- for "gaussian" the start's
             `baselines.FramePrecision`, for "joint" its `baselines.TakePrecision` (a Gaussian
             start's ``fill_as(clips, hidden, "frame" | "take")``; `starts.fill_start`).
-        extras: a dict that ``gap`` fills with ``spread`` (N, T, M), the fill's uncertainty (cm).
+        extras: a dict that ``gap`` fills with ``spread`` (N, T, M), the fill's uncertainty (cm),
+            and ``map`` with ``map_bf16``, whether its batches ran in bf16 (small ones run fp32).
 
     Returns a copy of `clips` (float32, float64 for a float64 model) in which only the hidden
     pose entries are replaced (observed values and controls are bit-identical).
@@ -93,11 +94,11 @@ def reconstruct(
         return filled
     if procedure != "map":
         return sequential_fill(model, clips, hidden, procedure, samples, combine, seed)
-    return _map(model, clips, hidden, samples, combine, seed, start, map_config, start_precision)
+    return _map(model, clips, hidden, samples, combine, seed, start, map_config, start_precision, extras)
 
 
 def _map(model: Any, clips: np.ndarray, hidden: np.ndarray, samples: int, combine: str, seed: int,
-         start: np.ndarray | None, map_config: Any, start_precision: Any) -> np.ndarray:
+         start: np.ndarray | None, map_config: Any, start_precision: Any, extras: dict | None = None) -> np.ndarray:
     from .map_config import chosen_map_config
     from .map_optimise import map_impute
 
@@ -114,8 +115,10 @@ def _map(model: Any, clips: np.ndarray, hidden: np.ndarray, samples: int, combin
     observed = clips.copy()
     _poses(observed)[hidden] = 0.0  # never read: the hidden entries come from `start`
     _, _, np_dtype = placement(model)
-    filled, _ = map_impute(model, observed, hidden, np.asarray(start, dtype=np_dtype),
-                           map_config, start_precision=start_precision)
+    filled, report = map_impute(model, observed, hidden, np.asarray(start, dtype=np_dtype),
+                                map_config, start_precision=start_precision)
+    if extras is not None:
+        extras["map_bf16"] = report.bf16
     out = clips.copy()
     _poses(out)[hidden] = _poses(filled)[hidden]
     return out

@@ -277,6 +277,7 @@ def reconstruct_file(cfg: ReconstructConfig) -> Path:
         extra["retarget"] = prop.summary()
     if procedure == "map":  # what ran: the --map-set values over the checkpoint's / kind's chosen ones
         extra["map"] = {k: v for k, v in asdict(map_cfg).items() if k != "progress"}
+        extra["map"]["bf16_ran"] = bool(extras.get("map_bf16", False))  # small batches run fp32
         extra["map_start_from"] = "checkpoint" if _carried_start(cfg, info) else (cfg.data or "fill")
         extra["ood_guard"] = guard_report
     if cfg.foot_lock:

@@ -124,6 +124,8 @@ class MapReport:
     traces: list[np.ndarray] = field(default_factory=list)
     #: iteration -> (N, T, D) the result had the run stopped there (``record=`` of `map_impute`)
     snapshots: dict[int, np.ndarray] = field(default_factory=dict)
+    #: whether the batches ran in bf16 (asked for, and batches of at least `BF16_MIN_BATCH` takes)
+    bf16: bool = False
 
 
 def chosen_map_config(model_or_kind: Any, info: Mapping[str, Any] | None = None, **overrides) -> MapConfig:

@@ -119,6 +119,7 @@ def map_impute(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndar
     starts, length = crops(hidden, h)
     bones = bone_pairs(model.skeleton.parents)
     slices = batch_slices(n, cfg.batch_size, cfg.workers)
+    report.bf16 = runs_bf16(cfg, slices)
 
     def run(sl: slice):
         if start_precision is None:
@@ -198,7 +199,7 @@ def _by_cluster(model, clips, hidden, start, cfg, record, start_precision, rows,
     report.snapshots = snaps
     np.add.at(report.start_objective, rows, rep.start_objective)
     np.add.at(report.final_objective, rows, rep.final_objective)
-    report.iterations, report.traces = rep.iterations, rep.traces
+    report.iterations, report.traces, report.bf16 = rep.iterations, rep.traces, rep.bf16
     return out, report
 
 
@@ -207,6 +208,11 @@ def _by_cluster(model, clips, hidden, start, cfg, record, start_precision, rows,
 #: run in fp32 (benchmarks/bench_map_precision.py: batch 4 fp32 0.63x bf16's time, batch 16
 #: bf16 0.55-0.77x fp32's, AMX Xeon, one thread)
 BF16_MIN_BATCH = 12
+
+
+def runs_bf16(cfg: MapConfig, slices: list[slice]) -> bool:
+    """Whether batches `slices` run in bf16: asked for, and at least `BF16_MIN_BATCH` takes a batch."""
+    return bool(cfg.bf16 and slices and max(sl.stop - sl.start for sl in slices) >= BF16_MIN_BATCH)
 
 
 def _run_batches(model: Any, run: Any, slices: list[slice], cfg: MapConfig):
@@ -220,7 +226,7 @@ def _run_batches(model: Any, run: Any, slices: list[slice], cfg: MapConfig):
     for p in model.parameters():
         p.requires_grad_(False)
     bf16_before = model.bf16
-    model.set_bf16(cfg.bf16 and max(sl.stop - sl.start for sl in slices) >= BF16_MIN_BATCH)
+    model.set_bf16(runs_bf16(cfg, slices))
     threads, pool = torch.get_num_threads(), None
     try:
         if cfg.workers == 1:
