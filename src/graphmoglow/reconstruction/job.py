@@ -207,6 +207,17 @@ def _guard(model: Any, info: dict, map_cfg: MapConfig, hidden: np.ndarray, fille
             "typicality": [None if not np.isfinite(v) else round(float(v), 4) for v in tau[:100]]}
 
 
+def _back_to_take(out: np.ndarray, clips: np.ndarray, hidden: np.ndarray, prop: Any, m: int) -> np.ndarray:
+    """A fill in the model's proportions back in the take's; observed values and controls are
+    the input's, bit for bit."""
+    from ..retarget import from_model
+
+    out = from_model(out, prop, m)
+    out[..., : 3 * m] = np.where(np.repeat(hidden, 3, axis=-1), out[..., : 3 * m], clips[..., : 3 * m])
+    out[..., 3 * m :] = clips[..., 3 * m :]
+    return out
+
+
 def _to_model_proportions(clips: np.ndarray, hidden: np.ndarray, take_skel: Skeleton, skeleton: Skeleton,
                           model: Any, info: dict, source: str):
     """The take in the model's proportions (`retarget`), and what brings a fill back."""
@@ -262,14 +273,8 @@ def reconstruct_file(cfg: ReconstructConfig) -> Path:
     spread = extras.get("spread")
     if spread is not None and not prop.identity:
         spread = spread / prop.scale
-    if not prop.identity:  # back to the take's proportions; observed values are the input's, bit for bit
-        from ..retarget import from_model
-
-        out = from_model(out, prop, skeleton.n_joints)
-        pose_hidden = np.repeat(hidden, 3, axis=-1)
-        out[..., : 3 * skeleton.n_joints] = np.where(pose_hidden, out[..., : 3 * skeleton.n_joints],
-                                                    clips[..., : 3 * skeleton.n_joints])
-        out[..., 3 * skeleton.n_joints :] = clips[..., 3 * skeleton.n_joints :]
+    if not prop.identity:
+        out = _back_to_take(out, clips, hidden, prop, skeleton.n_joints)
     extra: dict = {"procedure_run": procedure, "samples_run": samples, "skeleton_of_take": take_skel.name}
     if spread is not None:
         extra["fill_spread_cm"] = round(float(spread[hidden].mean()), 4)
