@@ -11,7 +11,10 @@ entry of the batch lies in the first H frames of the crop (the last H for the re
 where it only conditions later frames, and that conditioning is held fixed (the "local"
 objective) -- is scored without autograd: its value still counts (the best iterate is chosen by
 the whole objective), its gradient is exactly zero, and its backward pass, most of an
-iteration's cost, is skipped (on the paper protocol, every hidden entry is such).
+iteration's cost, is skipped (on the paper protocol, every hidden entry is such).  Likewise, in
+each direction the frames before the batch's first hidden frame hold no hidden entry: they are
+scored without autograd and their recurrent state is handed on to the rest (the paper protocol's
+reversed take: half of its scored frames).
 """
 
 from __future__ import annotations
@@ -124,8 +127,8 @@ def _kept_conditioning(cfg: MapConfig, interior: np.ndarray, crop_hidden: np.nda
     return keep, keep.flip(1)  # the reversed take's entries
 
 
-#: whether `build_objective` scores a gradient-free direction without autograd (False: with it;
-#: the tests compare the two)
+#: whether `build_objective` scores a gradient-free direction, and the frames before a
+#: direction's first hidden frame, without autograd (False: with it; the tests compare the two)
 SKIP_GRADIENT_FREE = True
 
 
@@ -183,18 +186,31 @@ def build_objective(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np
     no_grad = (gradient_free_directions(crop_hidden, model.history, keep, keep_rev) if SKIP_GRADIENT_FREE
                else (False, False))
 
-    def term(seq: torch.Tensor, kept: Any, gradient_free: bool) -> torch.Tensor:
+    h = model.history
+    any_hidden = crop_hidden.any(axis=(0, 2))  # (L,) frames where some take of the batch has a hidden entry
+    first = {"forward": int(np.argmax(any_hidden)), "reverse": int(np.argmax(any_hidden[::-1]))}
+
+    def term(seq: torch.Tensor, kept: Any, gradient_free: bool, direction: str) -> torch.Tensor:
         if gradient_free:
             with torch.no_grad():
                 return model.log_prob(seq.detach()).sum(dim=1)
-        return model.log_prob(seq, history_from=_conditioning(seq, kept)).sum(dim=1)
+        k = first[direction] if SKIP_GRADIENT_FREE else 0
+        if k <= h + 1:  # no frame, or one, before the first hidden one is scored: nothing to split off
+            return model.log_prob(seq, history_from=_conditioning(seq, kept)).sum(dim=1)
+        # frames before the first hidden one hold no hidden entry: scored once without autograd, and
+        # their recurrent state handed on (a frame's likelihood depends only on frames up to it)
+        with torch.no_grad():
+            head, state = model._log_prob_and_state(seq[:, :k].detach(), None, None)
+        tail = seq[:, k - h :]
+        kept_tail = kept if isinstance(kept, str) else kept[:, k - h :]
+        return head.sum(dim=1) + model.log_prob(tail, state=state, history_from=_conditioning(tail, kept_tail)).sum(dim=1)
 
     def objective(p: torch.Tensor) -> torch.Tensor:
         pose = torch.where(mask, p, obs)
         flat = pose.reshape(b, length, 3 * m)
-        total = term(torch.cat([flat, control], dim=-1), keep, no_grad[0])
+        total = term(torch.cat([flat, control], dim=-1), keep, no_grad[0], "forward")
         if rev_control is not None:
-            total = total + term(torch.cat([flat.flip(1), rev_control], dim=-1), keep_rev, no_grad[1])
+            total = total + term(torch.cat([flat.flip(1), rev_control], dim=-1), keep_rev, no_grad[1], "reverse")
         if anchored and joint is not None:  # 1/2 (W^1/2 d)^T Q (W^1/2 d) over each take's hidden entries
             q, take_of, entries = joint
             step = ((p - x0) * root_w).expand(b, length, m, 3)[entries].to(torch.float64)
