@@ -417,3 +417,35 @@ def test_small_batches_run_in_fp32_even_when_bf16_is_asked(monkeypatch):
     monkeypatch.undo()
     _, rep = map_impute(model, clips, hidden, start, MapConfig(steps=1, bf16=True))
     assert rep.bf16 is False  # the report says what ran
+
+
+def test_the_frames_before_the_first_hidden_one_are_split_off_exactly(monkeypatch):
+    # Gaps at different places in one batch, the joint objective inside gaps and the local one at
+    # the edges (a per-entry conditioning mask): the frames before each direction's first hidden
+    # frame are scored without autograd, their state handed on -- the same fill as without.
+    from graphmoglow.reconstruction import map_objective
+
+    model, data = tiny_model("mg")
+    clips = data[:4].astype(np.float32)
+    t_len, h = clips.shape[1], model.history
+    hidden = np.zeros(clips.shape[:2] + (model.n_joints,), bool)
+    hidden[0:2, 0:2, 18:21] = True  # edge gaps (the local objective)
+    hidden[2:4, 2:4, 5] = True      # interior gaps (the joint one): the reversed takes' first hidden frame is 2H - 2
+    assert 2 * h - 2 > h + 1 and t_len > 4 + 2 * h
+    calls = []
+    real = type(model)._log_prob_and_state
+    monkeypatch.setattr(type(model), "_log_prob_and_state",
+                        lambda self, *a, **k: calls.append(torch.is_grad_enabled()) or real(self, *a, **k))
+    start = clips.copy()
+    pose = split(start)[0]
+    pose[hidden] += 2.0
+    start[..., : model.pose_dim] = pose.reshape(*pose.shape[:2], -1)
+    cfg = MapConfig(steps=5, lr=0.3, objective="local", interior_objective="joint", bone=1.0)
+    fast, rep_fast = map_impute(model, clips, hidden, start, cfg)
+    split_calls, calls[:] = len(calls), []
+    monkeypatch.setattr(map_objective, "SKIP_GRADIENT_FREE", False)
+    slow, rep_slow = map_impute(model, clips, hidden, start, cfg)
+    assert split_calls == len(calls) + 6  # one head a call (6 calls: 5 steps + the last score)
+    assert not np.array_equal(split(fast)[0][hidden], split(start)[0][hidden])
+    np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(rep_fast.final_objective, rep_slow.final_objective, rtol=1e-6)
