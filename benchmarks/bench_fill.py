@@ -29,12 +29,7 @@ from graphmoglow.metrics.errors import hidden_marker_error
 from graphmoglow.precision import add_precision_arguments, cpu_name, resolve_precision
 from graphmoglow.reconstruction import reconstruct
 from graphmoglow.reconstruction.map_config import chosen_map_config
-from graphmoglow.reconstruction.starts import baseline_from_arrays, fill_start
-
-
-def _carried_filler(info):
-    arrays = {k: np.asarray(v.cpu().numpy() if hasattr(v, "cpu") else v) for k, v in info["map_start"]["arrays"].items()}
-    return baseline_from_arrays(info["map_start"]["name"], arrays)
+from graphmoglow.reconstruction.starts import baseline_from_carried, fill_start
 
 
 def main() -> None:
@@ -69,7 +64,7 @@ def main() -> None:
         methods["gap"] = lambda x, h: reconstruct(gap, x, h, "gap", seed=0)
     if a.map != "none":
         mg, info = load_model(a.map)
-        filler = _carried_filler(info)
+        filler = baseline_from_carried(info["map_start"])
         methods["joint_gaussian"] = lambda x, h: filler.fill(x, h)
 
         def run_map(x, h, bf16, batch=None):

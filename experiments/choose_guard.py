@@ -22,25 +22,12 @@ from pathlib import Path
 
 import numpy as np
 
-from graphmoglow.atomic import save_json
-from graphmoglow.checkpoint import load_checkpoint
-from graphmoglow.data import load_prepared
-from graphmoglow.gap_train import kept_clips
-from graphmoglow.masks import protocol_mask
-from graphmoglow.reconstruction import MAP_START, fit_baseline, parse_start
-from graphmoglow.reconstruction.guard import QUANTILES, guard_fires, typicality, validation_reference
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from out_of_content import load_study, windows_of  # noqa: E402
 
-JOINTS = ("right_arm", "left_leg", "right_arm+left_leg", "random4")
-
-
-def windows_of(data, exclude: str, in_content: bool, every: int) -> np.ndarray:
-    """The windows `out_of_content.py` filled: the left-out clips' training windows, or the
-    kept clips' validation windows."""
-    if in_content:
-        w = data.windows("val")[kept_clips(data, "val", exclude)[data.split("val")["window_clip"]]]
-    else:
-        w = data.windows("train")[~kept_clips(data, "train", exclude)[data.split("train")["window_clip"]]]
-    return w[::every].astype(np.float32)
+from graphmoglow.atomic import save_json  # noqa: E402
+from graphmoglow.masks import protocol_mask  # noqa: E402
+from graphmoglow.reconstruction.guard import QUANTILES, guard_fires, typicality, validation_reference  # noqa: E402
 
 
 def main() -> int:
@@ -54,11 +41,7 @@ def main() -> int:
     ap.add_argument("--every-in", type=int, help="every k-th validation window, as filled (default: --every)")
     ap.add_argument("--out", required=True)
     a = ap.parse_args()
-    data = load_prepared(a.data)
-    model, _ = load_checkpoint(a.checkpoint)
-    model.set_bf16(False)
-    name, kw = parse_start(MAP_START)
-    jg = fit_baseline(name, [c for c, k in zip(data.clips("train"), kept_clips(data, "train", a.exclude)) if k], kw)
+    data, model, jg = load_study(a.data, a.exclude, a.checkpoint)
     sets = {}
     for label, path, inside in (("out of content", a.ooc, False), ("in content", a.inc, True)):
         det = np.load(path)

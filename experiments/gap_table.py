@@ -37,8 +37,8 @@ import torch
 
 from graphmoglow.atomic import save_json
 from graphmoglow.gapflow_io import load_model
-from graphmoglow.reconstruction.chosen import GAP_SAMPLES, GUARD_QUANTILE
-from graphmoglow.reconstruction.guard import apply_guard
+from graphmoglow.reconstruction.chosen import GAP_SAMPLES
+from graphmoglow.reconstruction.guard import guard_map_fill
 from graphmoglow.data import load_prepared
 from graphmoglow.masks import protocol_mask
 from graphmoglow.metrics.reconstruction import reconstruction_scores
@@ -219,11 +219,8 @@ def main() -> int:
                         starts[metric] = fill_start(start_filler, truth, hidden, metric)
                     start, precision = starts[metric]
                     filled, _ = map_impute(model, truth, hidden, start, cfg, start_precision=precision)
-                    fired = None
-                    q = GUARD_QUANTILE if cfg.guard is None else cfg.guard
-                    if info.get("ood_guard") and q:  # as reconstruct's default: the checkpoint's guard
-                        filled, fires, _ = apply_guard(model, hidden, filled, start, info["ood_guard"], q)
-                        fired = int(fires.sum())
+                    filled, guard = guard_map_fill(model, info, cfg, hidden, filled, start)  # as reconstruct's default
+                    fired = guard.get("fired")
                     add(kind, joints, "map", name, {**score(filled, truth, hidden, skel, fps), "guard_fired": fired},
                         time.perf_counter() - t0)
             save()

@@ -18,13 +18,10 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from choose_guard import JOINTS, windows_of  # noqa: E402
+from gap_table import JOINTS  # noqa: E402
+from out_of_content import load_study, windows_of  # noqa: E402
 
-from graphmoglow.checkpoint import load_checkpoint  # noqa: E402
-from graphmoglow.data import load_prepared  # noqa: E402
-from graphmoglow.gap_train import kept_clips  # noqa: E402
 from graphmoglow.masks import protocol_mask  # noqa: E402
-from graphmoglow.reconstruction import MAP_START, fit_baseline, parse_start  # noqa: E402
 from graphmoglow.reconstruction.chosen import GUARD_QUANTILE  # noqa: E402
 from graphmoglow.reconstruction.guard import guard_fires, typicality, validation_reference  # noqa: E402
 
@@ -33,15 +30,11 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", required=True)
     ap.add_argument("--exclude", required=True)
-    ap.add_argument("--checkpoint", required=True)
+    ap.add_argument("--checkpoint", required=True, help="the flow trained with train.exclude")
     ap.add_argument("--kinds", default="gap1")
     ap.add_argument("--every", type=int, default=2)
     a = ap.parse_args()
-    data = load_prepared(a.data)
-    model, _ = load_checkpoint(a.checkpoint)
-    model.set_bf16(False)
-    name, kw = parse_start(MAP_START)
-    jg = fit_baseline(name, [c for c, k in zip(data.clips("train"), kept_clips(data, "train", a.exclude)) if k], kw)
+    data, model, jg = load_study(a.data, a.exclude, a.checkpoint)
     reference = validation_reference(model, windows_of(data, a.exclude, True, 1), data.skeleton, data.fps, jg)
     rows = []
     for inside in (False, True):

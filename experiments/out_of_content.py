@@ -33,11 +33,12 @@ from gap_table import JOINTS, score  # noqa: E402
 
 from graphmoglow.atomic import save_json  # noqa: E402
 from graphmoglow.data import load_prepared  # noqa: E402
-from graphmoglow.gap_train import kept_clips  # noqa: E402
+from graphmoglow.gap_train import kept_clip_arrays  # noqa: E402
 from graphmoglow.gapflow_io import load_gapflow  # noqa: E402
 from graphmoglow.masks import protocol_mask  # noqa: E402
 from graphmoglow.checkpoint import load_checkpoint  # noqa: E402
 from graphmoglow.precision import resolve_precision  # noqa: E402
+from graphmoglow.reconstruction.guard import typicality  # noqa: E402
 from graphmoglow.reconstruction import (MAP_START, chosen_map_config, fill_start, fit_baseline, map_impute,  # noqa: E402
                                         parse_start)
 from graphmoglow.reconstruction.gapfill import gap_fill  # noqa: E402
@@ -60,16 +61,9 @@ def main() -> int:
     a = ap.parse_args()
     data = load_prepared(a.data)
     skel, fps = data.skeleton, data.fps
-    s = data.split("train")
-    left_out = ~kept_clips(data, "train", a.exclude)  # the clips `train-gap --exclude` leaves out
-    clips = data.clips("train")
-    kept = [c for c, out in zip(clips, left_out) if not out]
-    windows = data.windows("train")[left_out[s["window_clip"]]].astype(np.float32)
-    if a.in_content:
-        windows = data.windows("val")[kept_clips(data, "val", a.exclude)[data.split("val")["window_clip"]]]
-    windows = windows[:: a.every].astype(np.float32)
-    name, kw = parse_start(MAP_START)
-    jg = fit_baseline(name, kept, kw)
+    left_out = ~data.kept_clips("train", a.exclude)  # the clips `train-gap --exclude` leaves out
+    windows = windows_of(data, a.exclude, a.in_content, a.every)
+    jg = fitted_without(data, a.exclude)
     fillers = {"joint_gaussian (without)": lambda w, h: jg.fill(w, h)}
     details: dict[str, np.ndarray] = {}
     if a.map:
@@ -82,7 +76,7 @@ def main() -> int:
             details.update({f"{key}/jg_error": _per_window(start, w, h), f"{key}/map_error": _per_window(out, w, h),
                             f"{key}/start_objective": rep.start_objective, f"{key}/final_objective": rep.final_objective,
                             f"{key}/n_hidden": h.sum(axis=(1, 2)) * 3,
-                            f"{key}/typicality": typicality(flow, w, h)})
+                            f"{key}/typicality": typicality(flow, start, h)})
             return out
 
         fillers["map (without)"] = run_map
@@ -121,17 +115,29 @@ def main() -> int:
     return 0
 
 
-def typicality(flow, windows: np.ndarray, hidden: np.ndarray) -> np.ndarray:
-    """(N,) the flow's mean log-likelihood (nats per pose coordinate) of each window's frames that
-    are observed with their whole history: how familiar the take's visible motion is to the model."""
-    import torch
+def windows_of(data, exclude: str, in_content: bool, every: int = 1) -> np.ndarray:
+    """Every `every`-th window this study fills: the left-out clips' training windows, or (in
+    content) the kept clips' validation windows."""
+    if in_content:
+        w = data.windows("val")[data.kept_clips("val", exclude)[data.split("val")["window_clip"]]]
+    else:
+        w = data.windows("train")[~data.kept_clips("train", exclude)[data.split("train")["window_clip"]]]
+    return w[::every].astype(np.float32)
 
-    h = flow.history
-    with torch.no_grad():
-        logp = flow.log_prob(torch.as_tensor(windows, dtype=flow.mean.dtype)).cpu().numpy()  # (N, T - H)
-    seen = ~hidden.any(axis=-1)  # (N, T) frames with nothing hidden
-    run = np.stack([seen[:, t - h : t + 1].all(axis=1) for t in range(h, seen.shape[1])], axis=1)
-    return (logp * run).sum(axis=1) / np.maximum(1, run.sum(axis=1)) / flow.pose_dim
+
+def load_study(data_dir: str, exclude: str, checkpoint: str):
+    """(prepared data, the flow trained without `exclude` in fp32, `fitted_without`) -- what the
+    guard studies (choose_guard.py, guard_fire_rate.py) start from."""
+    data = load_prepared(data_dir)
+    model, _ = load_checkpoint(checkpoint)
+    model.set_bf16(False)
+    return data, model, fitted_without(data, exclude)
+
+
+def fitted_without(data, exclude: str):
+    """`map`'s start, the joint Gaussian, fitted on the training clips a run without `exclude` keeps."""
+    name, kw = parse_start(MAP_START)
+    return fit_baseline(name, kept_clip_arrays(data, "train", exclude), kw)
 
 
 def _per_window(filled: np.ndarray, truth: np.ndarray, hidden: np.ndarray) -> np.ndarray:

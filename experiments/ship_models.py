@@ -80,11 +80,10 @@ def main() -> None:
 def _refresh_guard(dst: Path, data) -> dict:
     """Compute the shipped model's guard reference (its carried start fills the validation windows)
     and re-export the file onto itself with it; returns the reference."""
-    from graphmoglow.reconstruction.starts import baseline_from_arrays
+    from graphmoglow.reconstruction.starts import baseline_from_carried
 
     model, info = load_checkpoint(dst)
-    carried = info["map_start"]
-    filler = baseline_from_arrays(carried["name"], {k: np.asarray(v) for k, v in carried["arrays"].items()})
+    filler = baseline_from_carried(info["map_start"])
     reference = validation_reference(model, data.windows("val").astype(np.float32), data.skeleton, data.fps, filler)
     export_weights(dst, dst, torch.bfloat16, ood_guard=reference)
     return reference

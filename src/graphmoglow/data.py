@@ -304,8 +304,12 @@ class PreparedData:
         s = self.split(split)
         index = WindowIndex(s["clip_lengths"], window or self.window, float(self.meta["overlap"]))
         if exclude:
-            index = index.keep_clips(np.array([exclude not in str(n) for n in s["clip_names"]], dtype=bool))
+            index = index.keep_clips(self.kept_clips(split, exclude))
         return WindowDataset(s["frames"], s["clip_lengths"], index)
+
+    def kept_clips(self, split: str, exclude: str = "") -> np.ndarray:
+        """(C,) bool: the clips of `split` whose name does not contain `exclude` (every clip for "")."""
+        return np.array([not (exclude and exclude in str(n)) for n in self.split(split)["clip_names"]], dtype=bool)
 
     def clips(self, split: str) -> list[np.ndarray]:
         """Every clip of a split at full length, [(T_i, D)] float32."""

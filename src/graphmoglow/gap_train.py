@@ -94,21 +94,21 @@ def _lr_factor(step: int, total: int, warmup: int = 200) -> float:
     return 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * p))
 
 
-def kept_clips(data, split: str, exclude: str) -> np.ndarray:
-    """(C,) bool: the clips of `split` a run keeps (names without `exclude`; every clip for "")."""
-    return np.array([not (exclude and exclude in str(n)) for n in data.split(split)["clip_names"]], dtype=bool)
+def kept_clip_arrays(data, split: str, exclude: str) -> list[np.ndarray]:
+    """The full clips (T_i, D) of `split` a run keeps (`PreparedData.kept_clips`)."""
+    return [c for c, k in zip(data.clips(split), data.kept_clips(split, exclude)) if k]
 
 
 def _train_windows(data, exclude: str):
     """The training split's lazy windows and the indices of those of kept clips."""
     windows = data.window_dataset("train")
-    return windows, np.nonzero(kept_clips(data, "train", exclude)[windows.index.window_clip])[0]
+    return windows, np.nonzero(data.kept_clips("train", exclude)[windows.index.window_clip])[0]
 
 
 def validation_set(data, exclude: str = "", seed: int = 1, every: int = 2) -> list[tuple[str, str, np.ndarray, np.ndarray]]:
     """[(joints, kind, windows (N, W, D) cm, hidden (N, W, M))] of `EVAL_SETTINGS` on every
     `every`-th window of the validation split (without the `exclude` clips), masks of seed `seed`."""
-    keep = kept_clips(data, "val", exclude)[data.split("val")["window_clip"]]
+    keep = data.kept_clips("val", exclude)[data.split("val")["window_clip"]]
     windows = data.windows("val")[keep][::every].astype(np.float32)
     n, t_len, _ = windows.shape
     return [(j, k, windows, protocol_mask(j, data.skeleton, n, t_len, 10, k, data.fps, seed)) for j, k in EVAL_SETTINGS]
@@ -177,9 +177,8 @@ def _setup(cfg: GapTrainConfig, data, bf16: bool):
         from .gapflow_io import attach_base
         from .reconstruction.starts import fit_baseline, parse_start
 
-        keep = kept_clips(data, "train", cfg.exclude)
         name, kw = parse_start(BASES[model.config.base])
-        filler = fit_baseline(name, [c for c, k in zip(data.clips("train"), keep) if k], kw)
+        filler = fit_baseline(name, kept_clip_arrays(data, "train", cfg.exclude), kw)
         attach_base(model, {"name": name, "arrays": filler.to_arrays(compact=True)})
         _set_resid_scale(model, data, cfg)
     return model, torch.optim.Adam(model.parameters(), lr=cfg.lr), {"step": 0, "best": float("inf"), "wall_s": 0.0}

@@ -66,9 +66,9 @@ def _model_from(ckpt: dict, path: Path) -> GapFlow:
 
 def attach_base(model: GapFlow, start: dict) -> None:
     """Give `model` its base filler from ``{"name", "arrays"}`` (a fitted baseline's compact arrays)."""
-    from .reconstruction.starts import baseline_from_arrays
+    from .reconstruction.starts import baseline_from_arrays, carried_arrays
 
-    arrays = {k: np.asarray(v.cpu().numpy() if hasattr(v, "cpu") else v) for k, v in start["arrays"].items()}
+    arrays = carried_arrays(start)
     model.base_start = {"name": start["name"], "arrays": {k: torch.as_tensor(v) for k, v in arrays.items()}}
     model.base_filler = baseline_from_arrays(start["name"], arrays)
 

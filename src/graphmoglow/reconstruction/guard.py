@@ -2,7 +2,8 @@
 start (the joint Gaussian's fill), because there the flow's density pulls a fill away from the
 truth (issue 22: out of content, `map` was 1.18x its own start).
 
-Where it sits: `job.reconstruct_file` (and the experiments) call `apply_guard` after `map`; the
+Where it sits: `job.reconstruct_file` and `experiments/gap_table.py` call `guard_map_fill` after
+`map` (the experiments call `apply_guard` with a quantile of their own); the
 reference it compares with travels in the checkpoint (``ood_guard`` in its info, written by
 `guard_reference` at shipping time, `checkpoint.export_weights`), so the guard needs no data.
 
@@ -93,13 +94,29 @@ def apply_guard(model: Any, hidden: np.ndarray, filled: np.ndarray, start: np.nd
                 reference: dict, quantile: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """`filled` with the takes the guard fires on set back to `start` (hidden entries only), the
     (N,) bool of those takes and their (N,) typicality (judged on the take as `start` fills it)."""
+    from .sequential import _poses
+
     tau = typicality(model, start, hidden)
     fires = guard_fires(tau, reference, quantile)
     out = filled.copy()
-    if fires.any():
-        m = hidden.shape[-1]
-        pose, first = out[..., : 3 * m].reshape(*out.shape[:2], m, 3), start[..., : 3 * m].reshape(*start.shape[:2], m, 3)
-        mask = hidden & fires[:, None, None]
-        pose[mask] = first[mask]
-        out[..., : 3 * m] = pose.reshape(*out.shape[:2], 3 * m)
+    mask = hidden & fires[:, None, None]
+    _poses(out)[mask] = _poses(start)[mask]
     return out, fires, tau
+
+
+def guard_map_fill(model: Any, info: dict, map_cfg: Any, hidden: np.ndarray, filled: np.ndarray,
+                   start: np.ndarray | None) -> tuple[np.ndarray, dict]:
+    """``reconstruct``'s default guard on a `map` fill: `apply_guard` at `map_cfg.guard` (None:
+    `chosen.GUARD_QUANTILE`) with the reference the checkpoint's `info` carries, where it carries one
+    and `map` had a start.  The (possibly) guarded fill and what the guard did (for the header)."""
+    from .chosen import GUARD_QUANTILE
+
+    q = GUARD_QUANTILE if map_cfg.guard is None else map_cfg.guard
+    reference = info.get("ood_guard")
+    if not q or reference is None or start is None:
+        why = "off" if not q else ("the checkpoint carries no reference" if reference is None else "no start")
+        return filled, {"applied": False, "why": why}
+    out, fires, tau = apply_guard(model, hidden, filled, start, reference, q)
+    return out, {"applied": True, "quantile": q, "threshold": reference["quantiles"][f"{q:g}"],
+                 "fired": int(fires.sum()), "takes": int(len(fires)),
+                 "typicality": [None if not np.isfinite(v) else round(float(v), 4) for v in tau[:100]]}

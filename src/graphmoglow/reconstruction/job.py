@@ -24,6 +24,7 @@ from ..precision import add_precision_arguments, resolve_precision
 from ..skeleton import Skeleton
 from .chosen import GAP_SAMPLES, MAP_START
 from .engine import COMBINE, FILL_SAMPLES, PROCEDURES, reconstruct
+from .guard import guard_map_fill
 from .map_config import MapConfig, chosen_map_config, map_field_names
 
 
@@ -171,14 +172,12 @@ def _carried_start(cfg: ReconstructConfig, info: dict) -> dict | None:
 def _map_inputs(cfg: ReconstructConfig, map_cfg: MapConfig, clips: np.ndarray, hidden: np.ndarray, info: dict):
     """`map`'s start and the precision its anchor reads (None, None: start from ``fill``): the
     start the checkpoint carries (default `map_start`, no `data`), else fitted on `data`."""
-    from .starts import baseline_from_arrays, baseline_start, fill_start
+    from .starts import baseline_from_carried, baseline_start, fill_start
 
     metric = map_cfg.anchor_metric if map_cfg.uses_precision else None
     carried = _carried_start(cfg, info)
     if carried:
-        arrays = {k: np.asarray(v.cpu().numpy() if hasattr(v, "cpu") else v) for k, v in carried["arrays"].items()}
-        filler = baseline_from_arrays(carried["name"], arrays)
-        return fill_start(filler, np.where(np.isnan(clips), 0.0, clips), hidden, metric)
+        return fill_start(baseline_from_carried(carried), np.where(np.isnan(clips), 0.0, clips), hidden, metric)
     if cfg.map_start != "fill":
         return baseline_start(cfg.map_start, cfg.data, clips, hidden, precision=metric)
     if map_cfg.uses_precision:
@@ -186,25 +185,6 @@ def _map_inputs(cfg: ReconstructConfig, map_cfg: MapConfig, clips: np.ndarray, h
                                "needs a Gaussian --map-start and --data; with --map-start fill use "
                                "--map-set anchor_metric=euclidean")
     return None, None
-
-
-def _guard(model: Any, info: dict, map_cfg: MapConfig, hidden: np.ndarray, filled: np.ndarray,
-           start: np.ndarray | None) -> dict:
-    """`map`'s out-of-content guard (`guard.apply_guard`) where the checkpoint carries its
-    reference and `map` had a start: the takes it fires on keep the start.  What it did, with the
-    (possibly) guarded fill under ``filled``."""
-    from .chosen import GUARD_QUANTILE
-    from .guard import apply_guard
-
-    q = GUARD_QUANTILE if map_cfg.guard is None else map_cfg.guard
-    reference = info.get("ood_guard")
-    if not q or reference is None or start is None:
-        why = "off" if not q else ("the checkpoint carries no reference" if reference is None else "no start")
-        return {"filled": filled, "applied": False, "why": why}
-    out, fires, tau = apply_guard(model, hidden, filled, start, reference, q)
-    return {"filled": out, "applied": True, "quantile": q, "threshold": reference["quantiles"][f"{q:g}"],
-            "fired": int(fires.sum()), "takes": int(len(fires)),
-            "typicality": [None if not np.isfinite(v) else round(float(v), 4) for v in tau[:100]]}
 
 
 def _back_to_take(out: np.ndarray, clips: np.ndarray, hidden: np.ndarray, prop: Any, m: int) -> np.ndarray:
@@ -267,9 +247,7 @@ def reconstruct_file(cfg: ReconstructConfig) -> Path:
     extras: dict = {}
     out = reconstruct(model, work, hidden, procedure, samples, cfg.combine, cfg.seed, start, map_cfg,
                       precision, extras=extras)
-    guard_report = _guard(model, info, map_cfg, hidden, out, start) if procedure == "map" else None
-    if guard_report is not None:
-        out = guard_report.pop("filled")
+    out, guard_report = guard_map_fill(model, info, map_cfg, hidden, out, start) if procedure == "map" else (out, None)
     spread = extras.get("spread")
     if spread is not None and not prop.identity:
         spread = spread / prop.scale

@@ -142,6 +142,24 @@ def gradient_free_directions(crop_hidden: np.ndarray, h: int, keep: Any, keep_re
     return forward, backward
 
 
+def direction_log_prob(model: Any, seq: torch.Tensor, kept: Any, gradient_free: bool, first_hidden: int) -> torch.Tensor:
+    """(B,) the log-likelihood of one direction's take `seq` (B, L, D), differentiable where a
+    gradient reaches a hidden entry: none when `gradient_free`; else the frames before
+    `first_hidden` (the batch's first frame with a hidden entry) are scored without autograd and
+    their recurrent state is handed on (a frame's likelihood depends only on the frames up to it)."""
+    h = model.history
+    if gradient_free:
+        with torch.no_grad():
+            return model.log_prob(seq.detach()).sum(dim=1)
+    if first_hidden <= h + 1:  # no frame, or one, is scored before the first hidden one: nothing to split off
+        return model.log_prob(seq, history_from=_conditioning(seq, kept)).sum(dim=1)
+    with torch.no_grad():
+        head, state = model._log_prob_and_state(seq[:, :first_hidden].detach(), None, None)
+    tail = seq[:, first_hidden - h :]
+    kept_tail = kept if isinstance(kept, str) else kept[:, first_hidden - h :]
+    return head.sum(dim=1) + model.log_prob(tail, state=state, history_from=_conditioning(tail, kept_tail)).sum(dim=1)
+
+
 def _conditioning(x: torch.Tensor, kept: Any) -> torch.Tensor | None:
     """`history_from` for `model.log_prob`: None = x itself (every gradient kept)."""
     if isinstance(kept, str):
@@ -186,31 +204,16 @@ def build_objective(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np
     no_grad = (gradient_free_directions(crop_hidden, model.history, keep, keep_rev) if SKIP_GRADIENT_FREE
                else (False, False))
 
-    h = model.history
     any_hidden = crop_hidden.any(axis=(0, 2))  # (L,) frames where some take of the batch has a hidden entry
-    first = {"forward": int(np.argmax(any_hidden)), "reverse": int(np.argmax(any_hidden[::-1]))}
-
-    def term(seq: torch.Tensor, kept: Any, gradient_free: bool, direction: str) -> torch.Tensor:
-        if gradient_free:
-            with torch.no_grad():
-                return model.log_prob(seq.detach()).sum(dim=1)
-        k = first[direction] if SKIP_GRADIENT_FREE else 0
-        if k <= h + 1:  # no frame, or one, before the first hidden one is scored: nothing to split off
-            return model.log_prob(seq, history_from=_conditioning(seq, kept)).sum(dim=1)
-        # frames before the first hidden one hold no hidden entry: scored once without autograd, and
-        # their recurrent state handed on (a frame's likelihood depends only on frames up to it)
-        with torch.no_grad():
-            head, state = model._log_prob_and_state(seq[:, :k].detach(), None, None)
-        tail = seq[:, k - h :]
-        kept_tail = kept if isinstance(kept, str) else kept[:, k - h :]
-        return head.sum(dim=1) + model.log_prob(tail, state=state, history_from=_conditioning(tail, kept_tail)).sum(dim=1)
+    first = (int(np.argmax(any_hidden)), int(np.argmax(any_hidden[::-1]))) if SKIP_GRADIENT_FREE else (0, 0)
 
     def objective(p: torch.Tensor) -> torch.Tensor:
         pose = torch.where(mask, p, obs)
         flat = pose.reshape(b, length, 3 * m)
-        total = term(torch.cat([flat, control], dim=-1), keep, no_grad[0], "forward")
+        total = direction_log_prob(model, torch.cat([flat, control], dim=-1), keep, no_grad[0], first[0])
         if rev_control is not None:
-            total = total + term(torch.cat([flat.flip(1), rev_control], dim=-1), keep_rev, no_grad[1], "reverse")
+            total = total + direction_log_prob(model, torch.cat([flat.flip(1), rev_control], dim=-1), keep_rev,
+                                               no_grad[1], first[1])
         if anchored and joint is not None:  # 1/2 (W^1/2 d)^T Q (W^1/2 d) over each take's hidden entries
             q, take_of, entries = joint
             step = ((p - x0) * root_w).expand(b, length, m, 3)[entries].to(torch.float64)

@@ -48,6 +48,17 @@ def baseline_from_arrays(name: str, arrays: Mapping[str, np.ndarray]) -> Filler:
     return filler.load_arrays(arrays)
 
 
+def carried_arrays(start: Mapping[str, Any]) -> dict[str, np.ndarray]:
+    """The numpy arrays of a fitted start a checkpoint carries (``{"name", "arrays"}``, whose
+    arrays may be torch tensors after loading)."""
+    return {k: np.asarray(v.cpu().numpy() if hasattr(v, "cpu") else v) for k, v in start["arrays"].items()}
+
+
+def baseline_from_carried(start: Mapping[str, Any]) -> Filler:
+    """The fitted baseline a checkpoint carries (``map_start``, a GapFlow's base), as a filler."""
+    return baseline_from_arrays(start["name"], carried_arrays(start))
+
+
 def parse_start(spec: str) -> tuple[str, dict]:
     """A baseline start NAME[:key=value,...] (values in JSON) -> (name, keyword arguments)."""
     name, _, opts = spec.partition(":")
