@@ -38,6 +38,7 @@ import torch
 from graphmoglow.atomic import save_json
 from graphmoglow.gapflow_io import load_model
 from graphmoglow.reconstruction.chosen import GAP_SAMPLES
+from graphmoglow.reconstruction.density import MapDensity
 from graphmoglow.reconstruction.guard import guard_map_fill
 from graphmoglow.data import load_prepared
 from graphmoglow.masks import protocol_mask
@@ -127,6 +128,17 @@ def merge(metas: list[dict]) -> dict:
     return {**first, "rows": rows, "models": {k: v for meta in metas for k, v in meta["models"].items()}}
 
 
+def map_density(model, name: str, reverse: list[str], expert: list[str]):
+    """The density `map` ascends for model NAME: itself, or with the --reverse / --expert flows given for it."""
+    rev = [load_model(c)[0].eval() for n, _, c in (r.partition("=") for r in reverse) if n == name]
+    exp = [(load_model(c.rpartition("@")[0])[0].eval(), float(c.rpartition("@")[2]))
+           for n, _, c in (e.partition("=") for e in expert) if n == name]
+    if not rev and not exp:
+        return model
+    fwd = [(model, 1.0)] if not exp else [(model, 1.0 - exp[0][1]), exp[0]]
+    return MapDensity(fwd, [(rev[0], 1.0)] if rev else None)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--show", metavar="JSON", nargs="+",
@@ -135,6 +147,10 @@ def main() -> int:
     ap.add_argument("--split", default="test", choices=["val", "test"])
     ap.add_argument("--every", type=int, default=1, help="use every k-th window of the split")
     ap.add_argument("--checkpoint", action="append", default=[], help="MODEL=CKPT (repeatable)")
+    ap.add_argument("--reverse", action="append", default=[], metavar="MODEL=CKPT",
+                    help="map's reversed term of MODEL scored by CKPT (a run of --set direction=reversed)")
+    ap.add_argument("--expert", action="append", default=[], metavar="MODEL=CKPT@W",
+                    help="map's density of MODEL: (1 - W) x its own log-likelihood + W x CKPT's, both directions")
     ap.add_argument("--kinds", default=",".join(KINDS))
     ap.add_argument("--joints", default=",".join(JOINTS))
     ap.add_argument("--methods", default=",".join(BASELINE_METHODS) + ",fill,map,gap")
@@ -161,6 +177,7 @@ def main() -> int:
         model, info = load_model(path)
         model.eval()
         models[name] = (model, info)
+    densities = {name: map_density(model, name, a.reverse, a.expert) for name, (model, _) in models.items()}
     methods = a.methods.split(",")
     train = data.clips("train")
     start_name, start_kwargs = parse_start(MAP_START)  # the start map's settings were chosen from
@@ -174,6 +191,7 @@ def main() -> int:
         meta = {"data": a.data, "split": a.split, "every": a.every, "n_windows": n, "seed": a.seed,
                 "models": {k: {"checkpoint": c, "step": models[k][1]["step"]} for k, c in
                            (i.partition("=")[::2] for i in a.checkpoint)},
+                "reverse": a.reverse, "expert": a.expert,
                 "torch_threads": torch.get_num_threads(), "rows": rows}
         save_json(out, meta)
 
@@ -218,7 +236,7 @@ def main() -> int:
                     if metric not in starts:
                         starts[metric] = fill_start(start_filler, truth, hidden, metric)
                     start, precision = starts[metric]
-                    filled, _ = map_impute(model, truth, hidden, start, cfg, start_precision=precision)
+                    filled, _ = map_impute(densities[name], truth, hidden, start, cfg, start_precision=precision)
                     filled, guard = guard_map_fill(model, info, cfg, hidden, filled, start)  # as reconstruct's default
                     fired = guard.get("fired")
                     add(kind, joints, "map", name, {**score(filled, truth, hidden, skel, fps), "guard_fired": fired},

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -11,6 +13,7 @@ from graphmoglow.errors import GraphMoGlowError
 from graphmoglow.masks import apply_mask, parse_mask
 from graphmoglow.reconstruction import reconstruct
 
+from conftest import CMU, needs_shared
 from gen_fixtures import TensorSpy, tiny_model
 
 
@@ -356,3 +359,33 @@ def test_gaps_outside_the_take_name_its_length(tmp_path, capsys):
                  "--gaps", "40:60", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert "16 frames" in err and "0-15" in err and not out.exists()
+
+
+@needs_shared(CMU)
+@pytest.mark.skipif(not (Path(__file__).resolve().parents[1] / "models" / "mg-bandai2.pt").is_file(),
+                    reason="needs the shipped mg-bandai2")
+@pytest.mark.parametrize("take", ["cgspeed_3dsmax_131/131_02.bvh", "iclone_cc_60fps/007_05.bvh"])
+def test_a_take_of_another_skeleton_is_retargeted_filled_and_brought_back(tmp_path, capsys, take):
+    # A CMU / iClone take read by role in the shipped Bandai model's skeleton: retargeted per bone,
+    # filled, brought back; observed values and controls bit-identical to the take as read.
+    from graphmoglow.cli import main
+    from graphmoglow.io.sequence import load_sequence
+    from graphmoglow.reconstruction.job import read_input
+
+    out = tmp_path / "out.npz"
+    assert main(["reconstruct", "--checkpoint", "mg-bandai2", "--input", str(CMU / take), "--mask", "right_arm",
+                 "--gaps", "20:30", "--map-set", "steps=5", "--out", str(out), "--bvh", str(tmp_path / "o.bvh")]) == 0
+    assert "retargeted: every bone at the model's length" in capsys.readouterr().out
+    seq = load_sequence(out)
+    clips, *_ = read_input(CMU / take, sk.BANDAI21, 20.0)
+    assert seq.header["retarget"]["kind"] == "per-bone" and np.isfinite(seq.clips).all()
+    obs = ~np.repeat(seq.hidden, 3, axis=-1)
+    assert np.array_equal(seq.clips[..., :63][obs], clips[..., :63][obs])
+    assert np.array_equal(seq.clips[..., 63:], clips[..., 63:])
+    # the fill keeps the take's own bone lengths (median over the observed frames)
+    pose = seq.clips[0, 20:30, :63].reshape(10, 21, 3)
+    truth = clips[0, :, :63].reshape(-1, 21, 3)
+    for p, c in ((18, 19), (19, 20)):
+        want = np.median(np.linalg.norm(truth[:, c] - truth[:, p], axis=-1))
+        np.testing.assert_allclose(np.linalg.norm(pose[:, c] - pose[:, p], axis=-1), want, rtol=1e-3)
+    assert seq.header["hidden_marker_error_cm"] < 15.0

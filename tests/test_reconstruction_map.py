@@ -433,8 +433,8 @@ def test_the_frames_before_the_first_hidden_one_are_split_off_exactly(monkeypatc
     hidden[2:4, 2:4, 5] = True      # interior gaps (the joint one): the reversed takes' first hidden frame is 2H - 2
     assert 2 * h - 2 > h + 1 and t_len > 4 + 2 * h
     calls = []
-    real = type(model)._log_prob_and_state
-    monkeypatch.setattr(type(model), "_log_prob_and_state",
+    real = type(model).log_prob_and_state
+    monkeypatch.setattr(type(model), "log_prob_and_state",
                         lambda self, *a, **k: calls.append(torch.is_grad_enabled()) or real(self, *a, **k))
     start = clips.copy()
     pose = split(start)[0]
@@ -449,3 +449,48 @@ def test_the_frames_before_the_first_hidden_one_are_split_off_exactly(monkeypatc
     assert not np.array_equal(split(fast)[0][hidden], split(start)[0][hidden])
     np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-5)
     np.testing.assert_allclose(rep_fast.final_objective, rep_slow.final_objective, rtol=1e-6)
+
+
+def test_map_density_scores_each_direction_with_its_own_flows():
+    # A MapDensity's objective is the weighted sum of its flows' log-likelihoods per direction:
+    # checked against the flows' own log_prob on the forward and the reversed take; one flow at
+    # weights 0.5 + 0.5 is that flow alone.
+    from graphmoglow.features import reverse
+    from graphmoglow.reconstruction.density import MapDensity
+    from graphmoglow.reconstruction.map_objective import bone_pairs, build_objective, short_runs
+
+    fwd, data = tiny_model("mg", seed=0)
+    rev, _ = tiny_model("mg", seed=1)
+    clips = data[:3].astype(np.float64)
+    fwd, rev = fwd.double(), rev.double()
+    hidden = np.zeros(clips.shape[:2] + (fwd.n_joints,), bool)
+    hidden[:, 6:9, 14:18] = True  # interior: both directions reach it
+    cfg = MapConfig(steps=1, objective="local", anchor=0.0, bone=0.0)
+    length = clips.shape[1]
+    starts = np.zeros(3, np.int64)
+    args = (clips, hidden, clips, starts, length, bone_pairs(fwd.skeleton.parents), cfg, None,
+            np.zeros(hidden.shape), short_runs(hidden, length + 1))
+    x0 = torch.as_tensor(split(clips)[0])
+    with torch.no_grad():
+        got = build_objective(MapDensity([(fwd, 1.0)], [(rev, 1.0)]), *args)(x0)
+        mixed = build_objective(MapDensity([(fwd, 0.25), (rev, 0.75)]), *args)(x0)
+        halves = build_objective(MapDensity([(fwd, 0.5), (fwd, 0.5)]), *args)(x0)
+        plain = build_objective(fwd, *args)(x0)
+        seq = torch.as_tensor(clips)
+        back = torch.as_tensor(np.stack([reverse(c) for c in clips]))
+        want = fwd.log_prob(seq).sum(1) + rev.log_prob(back).sum(1)
+        want_mixed = (0.25 * (fwd.log_prob(seq) + fwd.log_prob(back)).sum(1)
+                      + 0.75 * (rev.log_prob(seq) + rev.log_prob(back)).sum(1))
+    torch.testing.assert_close(got, want, rtol=1e-10, atol=1e-8)
+    torch.testing.assert_close(mixed, want_mixed, rtol=1e-10, atol=1e-8)
+    torch.testing.assert_close(halves, plain, rtol=1e-12, atol=1e-9)
+    assert not torch.allclose(got, plain)
+
+
+def test_map_density_refuses_flows_that_do_not_fit():
+    from graphmoglow.reconstruction.density import MapDensity
+
+    a, _ = tiny_model("mg", history=4)
+    b, _ = tiny_model("mg", history=3)
+    with pytest.raises(GraphMoGlowError, match="share skeleton, history"):
+        MapDensity([(a, 1.0)], [(b, 1.0)])

@@ -224,3 +224,48 @@ def test_exclude_leaves_the_named_clips_out_of_training_and_validation(data, tmp
     assert info["data"]["n_train"] == 13 and info["data"]["n_val"] == 6
     with pytest.raises(GraphMoGlowError, match="--resume with a different exclude"):
         _run("mg", data, tmp_path / "ex", 4, resume=True)
+
+
+def test_a_reversed_direction_run_trains_and_validates_on_reversed_windows(data, tmp_path):
+    # train.direction=reversed: every training window is time-reversed (with the true step into
+    # its first frame), and so is every validation window; resume keeps the direction.
+    from graphmoglow.batches import augment
+    from graphmoglow.config import TrainConfig
+    from graphmoglow.data import load_prepared
+    from graphmoglow.features import reverse, split
+    from graphmoglow.train import _val_subset
+
+    d = load_prepared(data)
+    ds = d.window_dataset("train")
+    idx = np.arange(6)
+    cfg = TrainConfig(direction="reversed", mirror=False, reverse=False, noise_cm=0.0)
+    got = augment(ds, idx, 0, cfg, SKEL)
+    for b, i in enumerate(idx):
+        x = ds.with_frame_before(int(i))
+        want = reverse(x[1:], before=split(x[0])[1]) if len(x) > ds.index.window else reverse(x)
+        np.testing.assert_array_equal(got[b], want)
+    val = d.window_dataset("val")
+    np.testing.assert_array_equal(_val_subset(val, 0, "reversed"), np.stack([reverse(v) for v in val.batch(range(len(val)))]))
+    _run("mg", data, tmp_path / "rev", 2, direction="reversed")
+    m, info = load_checkpoint(tmp_path / "rev" / "last.pt")
+    rev_val = torch.from_numpy(_val_subset(val, 0, "reversed"))
+    with torch.no_grad():
+        nll = -float(m.log_prob(rev_val).double().mean()) / m.pose_dim
+    assert abs(nll - float(_losses(tmp_path / "rev")[-1][2])) < 1e-5  # validated on the reversed windows
+    with pytest.raises(GraphMoGlowError, match="--resume with a different direction"):
+        _run("mg", data, tmp_path / "rev", 4, resume=True)
+    with pytest.raises(GraphMoGlowError, match="unknown direction"):
+        _run("mg", data, tmp_path / "bad", 1, direction="sideways")
+
+
+def test_init_starts_a_fresh_run_from_a_checkpoints_weights(data, tmp_path):
+    # train.init=CKPT: the weights of CKPT (ActNorm included), a fresh optimiser and schedule; a
+    # checkpoint of another model config is refused.
+    _run("mg", data, tmp_path / "a", 3)
+    base = torch.load(tmp_path / "a" / "last.pt", weights_only=True)["model"]
+    _run("mg", data, tmp_path / "b", 1, init=str(tmp_path / "a" / "last.pt"), lr=0.0)  # one step that moves nothing
+    got = torch.load(tmp_path / "b" / "last.pt", weights_only=True)
+    assert got["step"] == 1 and all(torch.equal(base[k], got["model"][k]) for k in base)
+    assert _losses(tmp_path / "b")[0][2] == _losses(tmp_path / "a")[-1][2]  # its validation = a's last
+    with pytest.raises(GraphMoGlowError, match="init from a different model config"):
+        _run("stmg", data, tmp_path / "c", 1, init=str(tmp_path / "a" / "last.pt"))

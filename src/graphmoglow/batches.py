@@ -58,13 +58,13 @@ def augment(windows: WindowDataset, idx: np.ndarray, step: int, cfg: Any, skelet
     sees the same batches.  A reversed window is reversed with the true step into its first
     frame (`WindowDataset.with_frame_before`), so every control it carries is a real one."""
     out = windows.batch(idx).copy()
-    if not (cfg.mirror or cfg.reverse or cfg.noise_cm > 0):
+    if not (cfg.mirror or cfg.reverse or cfg.noise_cm > 0 or getattr(cfg, "direction", "both") == "reversed"):
         return out
     pose_dim = skeleton.pose_dim
     for b, i in enumerate(idx):
         rng = np.random.default_rng([cfg.seed, step, int(i)])
         u = rng.random(2)
-        reversing = cfg.reverse and u[1] < 0.5
+        reversing = getattr(cfg, "direction", "both") == "reversed" or (cfg.reverse and u[1] < 0.5)
         x = windows.with_frame_before(int(i)) if reversing else out[b]
         if cfg.mirror and u[0] < 0.5:
             x = mirror(x, skeleton)

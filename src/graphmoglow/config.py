@@ -22,6 +22,8 @@ from .precision import PRECISIONS
 
 #: learning-rate schedules (`TrainConfig.schedule`)
 SCHEDULES = ("noam", "cosine")
+#: which time direction a run models (`TrainConfig.direction`)
+DIRECTIONS = ("both", "reversed")
 
 
 @dataclass
@@ -39,6 +41,12 @@ class TrainConfig:
         clip_norm: gradient clipping by global norm (0 = off).
         mirror: lateral mirroring augmentation (p = 0.5 per window).
         reverse: time-reversal augmentation (p = 0.5 per window).
+        direction: "both" (each window time-reversed with p = 0.5 when `reverse`: one model of
+            both directions, what `map`'s two likelihood terms share by default) or "reversed"
+            (every training and validation window time-reversed: a model of the reversed
+            motion alone, for `map`'s reversed term).
+        init: a checkpoint whose weights start the run ("" = a fresh initialisation); its
+            model config must be the run's.  The optimiser, schedule and steps start afresh.
         eval_every: steps between validation passes.
         ckpt_every: steps between checkpoints (RUN/last.pt).
         log_every: steps between CSV rows.
@@ -86,6 +94,8 @@ class TrainConfig:
     clip_norm: float = 100.0
     mirror: bool = True
     reverse: bool = True
+    direction: str = "both"
+    init: str = ""
     eval_every: int = 1000
     ckpt_every: int = 500
     log_every: int = 10
@@ -212,6 +222,8 @@ def resolve_config(model: str, preset: str, config_file: Optional[str] = None,
         raise GraphMoGlowError("batch_size must be >= 1 and steps >= 0")
     if tc.schedule not in SCHEDULES:
         raise GraphMoGlowError(f"unknown schedule {tc.schedule!r}; choose one of {', '.join(SCHEDULES)}")
+    if tc.direction not in DIRECTIONS:
+        raise GraphMoGlowError(f"unknown direction {tc.direction!r}; choose one of {', '.join(DIRECTIONS)}")
     if tc.precision not in PRECISIONS:
         raise GraphMoGlowError(f"unknown precision {tc.precision!r}; choose one of {', '.join(PRECISIONS)}")
     if tc.time_budget_min < 0:

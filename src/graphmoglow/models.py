@@ -296,9 +296,10 @@ class MotionFlow(nn.Module):
         z, logdet, new_state = self.flow(target, cond, state)
         return z.reshape(*z.shape[:2], self.pose_dim), logdet + self._log_jacobian_std(), cast(State, new_state)
 
-    def _log_prob_and_state(self, clips: torch.Tensor, history_mask: Optional[torch.Tensor],
-                            state: Optional[State], history_from: Optional[torch.Tensor] = None,
-                            ) -> tuple[torch.Tensor, State]:
+    def log_prob_and_state(self, clips: torch.Tensor, history_mask: Optional[torch.Tensor] = None,
+                           state: Optional[State] = None, history_from: Optional[torch.Tensor] = None,
+                           ) -> tuple[torch.Tensor, State]:
+        """`log_prob` and the state after the last frame (to go on scoring the take from there)."""
         z, logdet, state = self.encode(clips, history_mask, state, history_from)
         return gaussian_log_prob(z[..., None, :]) + logdet, state
 
@@ -308,7 +309,7 @@ class MotionFlow(nn.Module):
 
         `history_mask` (B, T, M) bool, True = observed; `state` (default: zero) starts the
         couplings' LSTMs at frame H; `history_from`: see `encode`."""
-        return self._log_prob_and_state(clips, history_mask, state, history_from)[0]
+        return self.log_prob_and_state(clips, history_mask, state, history_from)[0]
 
     def forward(self, clips: torch.Tensor, history_mask: Optional[torch.Tensor] = None) -> torch.Tensor:
         """Same as `log_prob` (so DistributedDataParallel's hooks see the training pass)."""
@@ -332,7 +333,7 @@ class MotionFlow(nn.Module):
         """One frame: history (B, H, D), control (B, 3), pose (B, 3M) cm, the state before
         the frame, history_mask (B, H, M) -> (log p (B,) nats, the state after the frame)."""
         window = self._step_window(history, control, pose)
-        logp, state = self._log_prob_and_state(window, self._step_mask(history_mask, window.shape[0]), state)
+        logp, state = self.log_prob_and_state(window, self._step_mask(history_mask, window.shape[0]), state)
         return logp[:, 0], state
 
     def sample_step(self, history: torch.Tensor, control: torch.Tensor, state: State,

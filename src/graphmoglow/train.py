@@ -50,6 +50,7 @@ from .checkpoint import read_checkpoint, saved_step, save_checkpoint, set_rng_st
 from .config import TRAINING_PRESETS, TrainConfig, resolve_config
 from .data import PreparedData, WindowBatches, WindowDataset, augment, load_prepared
 from .errors import GraphMoGlowError, InputFileError
+from .features import reverse, split
 from .models import MODELS, ModelConfig, MotionFlow, build_model
 from .optim import broadcast_module, lr_factor, make_optimizer, train_step  # noqa: F401 (lr_factor: re-exported)
 from .precision import add_precision_arguments, describe_device, resolve_precision
@@ -80,10 +81,17 @@ def training_windows(data: PreparedData, window: int = 0, exclude: str = "") -> 
     return train_ds, val
 
 
-def _val_subset(val: WindowDataset, n: int) -> np.ndarray:
-    if n <= 0 or len(val) <= n:
-        return val.batch(np.arange(len(val)))
-    return val.batch(np.linspace(0, len(val) - 1, n).round().astype(np.int64))
+def _val_subset(val: WindowDataset, n: int, direction: str = "both") -> np.ndarray:
+    """At most `n` validation windows, evenly spaced; time-reversed (with the true step into
+    each window's first frame) for a run of the reversed direction."""
+    ids = np.arange(len(val)) if n <= 0 or len(val) <= n else np.linspace(0, len(val) - 1, n).round().astype(np.int64)
+    if direction != "reversed":
+        return val.batch(ids)
+    out = val.batch(ids).copy()
+    for b, i in enumerate(ids):
+        x = val.with_frame_before(int(i))
+        out[b] = reverse(x[1:], before=split(x[0])[1]) if len(x) > out.shape[1] else reverse(x)
+    return out
 
 
 def data_summary(data: PreparedData, n_train: int, n_val: int, window: int = 0) -> dict:
@@ -189,7 +197,7 @@ def _setup(model_cfg: ModelConfig, train_cfg: TrainConfig, data_dir: str | Path,
                         bf16=train_cfg.precision == "bf16").to(dev)
     opt, sched = make_optimizer(model, train_cfg)
     return _Run(model, model, opt, sched, train_cfg, data, train_ds, final_ds,
-                _val_subset(val_ds, train_cfg.val_windows), dev, rank == 0, world > 1, Path(out))
+                _val_subset(val_ds, train_cfg.val_windows, train_cfg.direction), dev, rank == 0, world > 1, Path(out))
 
 
 def final_batch_size(cfg: TrainConfig, data_window: int = 0) -> int:
@@ -214,7 +222,7 @@ def _resume_or_start(r: _Run, resume: bool) -> None:
         if diff:
             raise GraphMoGlowError(f"{last}: --resume with a different model config ({', '.join(diff)} differ)")
         for k, default in (("batch_size", None), ("seed", None), ("window", 0), ("final_window", 0),
-                           ("final_frac", 0.25), ("exclude", "")):
+                           ("final_frac", 0.25), ("exclude", ""), ("direction", "both"), ("init", "")):
             if ckpt["train_config"].get(k, default) != getattr(r.cfg, k):
                 raise GraphMoGlowError(f"{last}: --resume with a different {k} would not continue the same run")
         if r.cfg.time_budget_min > 0 and ckpt["train_config"].get("time_budget_min") == r.cfg.time_budget_min:
@@ -228,6 +236,17 @@ def _resume_or_start(r: _Run, resume: bool) -> None:
             trim_log(r.run / "log.csv", r.start)
     elif r.is_main and last.exists():
         raise GraphMoGlowError(f"{r.run} already holds a run (last.pt); use --resume or another --out")
+    elif r.cfg.init:
+        _warm_start(r)
+
+
+def _warm_start(r: _Run) -> None:
+    """A fresh run from the weights of `r.cfg.init` (same model config, ActNorm included)."""
+    ckpt = read_checkpoint(r.cfg.init, map_location=r.dev)
+    diff = _diff_keys(ckpt["model_config"], r.model.config.to_dict())
+    if diff:
+        raise GraphMoGlowError(f"{r.cfg.init}: init from a different model config ({', '.join(diff)} differ)")
+    r.model.load_state_dict(ckpt["model"])
 
 
 def _set_steps(r: _Run, steps: int) -> None:

@@ -187,12 +187,13 @@ def _map_inputs(cfg: ReconstructConfig, map_cfg: MapConfig, clips: np.ndarray, h
     return None, None
 
 
-def _back_to_take(out: np.ndarray, clips: np.ndarray, hidden: np.ndarray, prop: Any, m: int) -> np.ndarray:
+def _back_to_take(out: np.ndarray, clips: np.ndarray, hidden: np.ndarray, prop: Any, skeleton: Skeleton) -> np.ndarray:
     """A fill in the model's proportions back in the take's; observed values and controls are
     the input's, bit for bit."""
-    from ..retarget import from_model
+    from ..retarget import BoneMap, bones_from_model, from_model
 
-    out = from_model(out, prop, m)
+    m = skeleton.n_joints
+    out = bones_from_model(out, clips, hidden, skeleton, prop) if isinstance(prop, BoneMap) else from_model(out, prop, m)
     out[..., : 3 * m] = np.where(np.repeat(hidden, 3, axis=-1), out[..., : 3 * m], clips[..., : 3 * m])
     out[..., 3 * m :] = clips[..., 3 * m :]
     return out
@@ -207,6 +208,13 @@ def _to_model_proportions(clips: np.ndarray, hidden: np.ndarray, take_skel: Skel
     reference = retarget.reference_bones_of(model, info, estimate=not same)
     if reference is None:  # the model's own skeleton and no stored lengths to compare with
         return clips, retarget.Proportions(1.0, np.zeros(0), np.zeros(0))
+    if not same:  # another skeleton: every bone at the model's length, the torso's conventions aligned
+        mean = model.mean.detach().cpu().double().numpy()
+        bm = retarget.fit_bones(clips, hidden, skeleton, reference, mean[: skeleton.pose_dim].reshape(-1, 3))
+        retarget.check_bones(bm, source)
+        work = retarget.bones_to_model(clips, hidden, skeleton, bm)
+        retarget.check_typical(work, hidden, mean, model.std.detach().cpu().double().numpy(), skeleton, source)
+        return work, bm
     prop = retarget.fit(clips, hidden, skeleton, reference, same_skeleton=same)
     if not prop.identity:
         retarget.check(prop, source)
@@ -252,7 +260,7 @@ def reconstruct_file(cfg: ReconstructConfig) -> Path:
     if spread is not None and not prop.identity:
         spread = spread / prop.scale
     if not prop.identity:
-        out = _back_to_take(out, clips, hidden, prop, skeleton.n_joints)
+        out = _back_to_take(out, clips, hidden, prop, skeleton)
     extra: dict = {"procedure_run": procedure, "samples_run": samples, "skeleton_of_take": take_skel.name}
     if spread is not None:
         extra["fill_spread_cm"] = round(float(spread[hidden].mean()), 4)
@@ -362,6 +370,13 @@ def reconstruct_command(args: argparse.Namespace) -> int:
               "nats/coordinate): they keep map's start, the joint Gaussian's fill (--map-set guard=0: off)")
     if seq.header.get("retarget"):
         r = seq.header["retarget"]
+        if r.get("kind") == "per-bone":
+            ratios = r["length_ratio"].values()
+            print(f"take of another skeleton ({seq.header['skeleton_of_take']} joints matched by role) retargeted: every "
+                  f"bone at the model's length (x{min(ratios):.2f}-{max(ratios):.2f}), the torso's directions aligned "
+                  f"(at most {r['max_align_deg']:.0f} degrees, {r['max_align_bone']}), raised {r['lift_cm']:.1f} cm; "
+                  "the fill is brought back at the take's bone lengths")
+            return 0
         print(f"take of skeleton {seq.header['skeleton_of_take']} scaled by {r['scale']:.3f} to the model's; "
               f"largest bone mismatch after scaling {100 * r['max_bone_mismatch']:.0f} %"
               + (f" ({', '.join(r['mismatched_bones'])})" if r["mismatched_bones"] else ""))

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from ..features import n_joints_of, reverse, split
+from .density import as_density
 from .map_config import MapConfig
 
 
@@ -154,10 +155,21 @@ def direction_log_prob(model: Any, seq: torch.Tensor, kept: Any, gradient_free: 
     if first_hidden <= h + 1:  # no frame, or one, is scored before the first hidden one: nothing to split off
         return model.log_prob(seq, history_from=_conditioning(seq, kept)).sum(dim=1)
     with torch.no_grad():
-        head, state = model._log_prob_and_state(seq[:, :first_hidden].detach(), None, None)
+        head, state = model.log_prob_and_state(seq[:, :first_hidden].detach(), None, None)
     tail = seq[:, first_hidden - h :]
     kept_tail = kept if isinstance(kept, str) else kept[:, first_hidden - h :]
     return head.sum(dim=1) + model.log_prob(tail, state=state, history_from=_conditioning(tail, kept_tail)).sum(dim=1)
+
+
+def _weighted(terms: list[tuple[Any, float]], seq: torch.Tensor, kept: Any, gradient_free: bool,
+              first_hidden: int) -> torch.Tensor:
+    """(B,) a direction's weighted sum of its flows' `direction_log_prob` (one flow of weight 1: its own)."""
+    total = None
+    for flow, w in terms:
+        term = direction_log_prob(flow, seq, kept, gradient_free, first_hidden)
+        term = term if w == 1.0 else w * term
+        total = term if total is None else total + term
+    return total
 
 
 def _conditioning(x: torch.Tensor, kept: Any) -> torch.Tensor | None:
@@ -207,13 +219,15 @@ def build_objective(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np
     any_hidden = crop_hidden.any(axis=(0, 2))  # (L,) frames where some take of the batch has a hidden entry
     first = (int(np.argmax(any_hidden)), int(np.argmax(any_hidden[::-1]))) if SKIP_GRADIENT_FREE else (0, 0)
 
+    density = as_density(model)
+
     def objective(p: torch.Tensor) -> torch.Tensor:
         pose = torch.where(mask, p, obs)
         flat = pose.reshape(b, length, 3 * m)
-        total = direction_log_prob(model, torch.cat([flat, control], dim=-1), keep, no_grad[0], first[0])
+        total = _weighted(density.terms("forward"), torch.cat([flat, control], dim=-1), keep, no_grad[0], first[0])
         if rev_control is not None:
-            total = total + direction_log_prob(model, torch.cat([flat.flip(1), rev_control], dim=-1), keep_rev,
-                                               no_grad[1], first[1])
+            total = total + _weighted(density.terms("reverse"), torch.cat([flat.flip(1), rev_control], dim=-1),
+                                      keep_rev, no_grad[1], first[1])
         if anchored and joint is not None:  # 1/2 (W^1/2 d)^T Q (W^1/2 d) over each take's hidden entries
             q, take_of, entries = joint
             step = ((p - x0) * root_w).expand(b, length, m, 3)[entries].to(torch.float64)
