@@ -1,18 +1,29 @@
-"""Bring a take of another skeleton to a model's proportions, and its fill back.
+"""Bring a take of another size or skeleton to a model's proportions, and its fill back.
 
 Where it sits: `reconstruction.job` reads a take of any preset skeleton (`skeleton.PRESETS`:
 Bandai, CMU in both namings, iClone, Edinburgh), whose 21 joints are matched to the model's
-by role (every preset lists the same 21 roles in the same order), then calls `fit` and
-`to_model` before filling and `from_model` after; observed values are copied from the input
-afterwards, so they come back bit-identical.
+by role (every preset lists the same 21 roles in the same order), brings it to the model
+before filling and the fill back after; observed values are copied from the input
+afterwards, so they come back bit-identical.  Two maps:
 
-What is done: one uniform scale `s` (least squares over every bone the take shows, against
-the model's reference bone lengths) on the pose and on the sideways / forward root
-velocities (rotational velocity unchanged); the floor (y = 0) and the root frame stay where
-they are, so the map is exact and invertible.  What is not: per-bone proportions.  A bone
-that still differs from the model's by more than `MAX_BONE_MISMATCH` after scaling is
-named in `Proportions.mismatched`, and `check` refuses a take whose bones differ by more
-than `MAX_BONE_REFUSE` (a skeleton too far from the training one for a fill to mean much).
+* **The model's own skeleton, another size** (`fit`, `to_model`, `from_model`): one uniform
+  scale `s` (least squares over every bone the take shows, against the model's reference
+  bone lengths) on the pose and on the sideways / forward root velocities (rotational
+  velocity unchanged); the floor (y = 0) and the root frame stay, so the map is exact and
+  invertible.  A bone that still differs from the model's by more than `MAX_BONE_MISMATCH`
+  is named in `Proportions.mismatched`; `check` refuses beyond `MAX_BONE_REFUSE`.
+* **Another skeleton** (`fit_bones`, `bones_to_model`, `bones_from_model`: a `BoneMap`):
+  every bone rebuilt from its parent at the model's length; a limb bone (thigh, shin, upper
+  arm, forearm) along the take's own direction frame by frame, a bone whose direction is a
+  skeleton's convention (`ALIGNED_BONES`: pelvis -> hip, spine, neck, head, clavicle, toe)
+  along it turned by one constant rotation, the take's mean direction onto the model's; the
+  pose raised so that its toes are as high, on average, as the model's (takes' floors vary);
+  the root velocities scaled by `s`.  A hidden joint comes back hanging from its parent at
+  the take's length along the fill's direction.  `check_bones` refuses a take whose
+  conventions need more than `MAX_ALIGN_DEG`, `check_typical` one whose observed coordinates
+  still lie beyond `MAX_Z` of the model's standard deviations.  Round 9 rebuilt every bone
+  along the take's direction, conventions included: CMU's pelvis -> hip bone points down where
+  Bandai's points sideways, and the fills went 24-73 cm wrong (docs/log/round-9.md).
 """
 
 from __future__ import annotations
