@@ -389,3 +389,35 @@ def test_a_take_of_another_skeleton_is_retargeted_filled_and_brought_back(tmp_pa
         want = np.median(np.linalg.norm(truth[:, c] - truth[:, p], axis=-1))
         np.testing.assert_allclose(np.linalg.norm(pose[:, c] - pose[:, p], axis=-1), want, rtol=1e-3)
     assert seq.header["hidden_marker_error_cm"] < 15.0
+
+
+def test_map_set_expert_and_reverse_model_join_the_density(tmp_path, capsys):
+    # --map-set expert=CKPT / reverse_model=CKPT: map ascends a product of the flows
+    # (density.MapDensity); a flow of another history is refused in one line, exit 2.
+    from graphmoglow.cli import main
+    from graphmoglow.io.sequence import load_sequence
+
+    from gen_fixtures import write_checkpoint
+
+    ship, src, data = _shipped_like(tmp_path, with_start=True)
+    other, _ = tiny_model("mg", seed=1)
+    write_checkpoint(tmp_path / "other.pt", other)
+    far, _ = tiny_model("mg", history=3)
+    write_checkpoint(tmp_path / "far.pt", far)
+    base = ["reconstruct", "--checkpoint", str(ship), "--input", str(src), "--mask", "right_arm",
+            "--map-set", "steps=3", "--precision", "fp32"]
+    outs = {}
+    for name, extra in (("plain", []), ("expert", ["--map-set", f"expert={tmp_path / 'other.pt'}",
+                                                   "--map-set", "expert_weight=0.3"]),
+                        ("reverse", ["--map-set", f"reverse_model={tmp_path / 'other.pt'}"])):
+        assert main(base + extra + ["--out", str(tmp_path / f"{name}.npz")]) == 0
+        outs[name] = load_sequence(tmp_path / f"{name}.npz")
+    assert outs["expert"].header["map"]["expert_weight"] == 0.3
+    for name in ("expert", "reverse"):
+        assert not np.array_equal(outs[name].clips, outs["plain"].clips)
+        obs = ~np.repeat(outs[name].hidden, 3, axis=-1)
+        assert np.array_equal(outs[name].clips[..., :63][obs], data[:2, :, :63][obs])
+    capsys.readouterr()
+    assert main(base + ["--map-set", f"expert={tmp_path / 'far.pt'}", "--out", str(tmp_path / "x.npz")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "far.pt" in err and "share skeleton, history" in err and len(err.splitlines()) == 1

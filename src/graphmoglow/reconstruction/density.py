@@ -78,3 +78,33 @@ class MapDensity(nn.Module):
 def as_density(model: Any) -> MapDensity:
     """`model` itself if it is a `MapDensity`, else the density of that one flow in both directions."""
     return model if isinstance(model, MapDensity) else MapDensity([(model, 1.0)])
+
+
+def density_for(model: Any, cfg: Any, map_location: Any = "cpu") -> Any:
+    """The density `map` ascends under `cfg` (`MapConfig`): `model` itself, or a `MapDensity`
+    with the flows of ``cfg.reverse_model`` / ``cfg.expert`` loaded (eval mode, frozen, on the
+    model's device and precision).  A checkpoint that is not a flow of the model's skeleton and
+    history is a one-line error naming it."""
+    if not cfg.reverse_model and not cfg.expert:
+        return model
+    from ..gapflow_io import load_model
+
+    def load(name: str) -> Any:
+        flow, info = load_model(name, map_location=map_location)
+        if info.get("kind") == "gapflow":
+            raise GraphMoGlowError(f"{name}: a GapFlow cannot join map's density; name a motion flow")
+        flow.eval()
+        flow.set_bf16(model.bf16)
+        return flow
+
+    reverse = [(load(cfg.reverse_model), 1.0)] if cfg.reverse_model else None
+    forward = [(model, 1.0)]
+    if cfg.expert:
+        expert = load(cfg.expert)
+        forward = [(model, 1.0 - cfg.expert_weight), (expert, cfg.expert_weight)]
+        if reverse is None:
+            reverse = forward
+    try:
+        return MapDensity(forward, reverse)
+    except GraphMoGlowError as e:
+        raise GraphMoGlowError(f"{cfg.reverse_model or cfg.expert}: {e}") from None

@@ -34,6 +34,7 @@ def reconstruct(
     map_config: Any = None,
     start_precision: Any = None,
     extras: dict | None = None,
+    density: Any = None,
 ) -> np.ndarray:
     """Fill the hidden markers of clips (N, T, D) cm; hidden (N, T, M) True = missing.
 
@@ -54,6 +55,8 @@ def reconstruct(
             start's ``fill_as(clips, hidden, "frame" | "take")``; `starts.fill_start`).
         extras: a dict that ``gap`` fills with ``spread`` (N, T, M), the fill's uncertainty (cm),
             and ``map`` with ``map_bf16``, whether its batches ran in bf16 (small ones run fp32).
+        density: ``map`` only: the `density.MapDensity` to ascend in place of the model's own
+            likelihood (`density.density_for`: a reversed-direction model, an expert).
 
     Returns a copy of `clips` (float32, float64 for a float64 model) in which only the hidden
     pose entries are replaced (observed values and controls are bit-identical).
@@ -94,11 +97,12 @@ def reconstruct(
         return filled
     if procedure != "map":
         return sequential_fill(model, clips, hidden, procedure, samples, combine, seed)
-    return _map(model, clips, hidden, samples, combine, seed, start, map_config, start_precision, extras)
+    return _map(model, clips, hidden, samples, combine, seed, start, map_config, start_precision, extras, density)
 
 
 def _map(model: Any, clips: np.ndarray, hidden: np.ndarray, samples: int, combine: str, seed: int,
-         start: np.ndarray | None, map_config: Any, start_precision: Any, extras: dict | None = None) -> np.ndarray:
+         start: np.ndarray | None, map_config: Any, start_precision: Any, extras: dict | None = None,
+         density: Any = None) -> np.ndarray:
     from .map_config import chosen_map_config
     from .map_optimise import map_impute
 
@@ -115,7 +119,7 @@ def _map(model: Any, clips: np.ndarray, hidden: np.ndarray, samples: int, combin
     observed = clips.copy()
     _poses(observed)[hidden] = 0.0  # never read: the hidden entries come from `start`
     _, _, np_dtype = placement(model)
-    filled, report = map_impute(model, observed, hidden, np.asarray(start, dtype=np_dtype),
+    filled, report = map_impute(model if density is None else density, observed, hidden, np.asarray(start, dtype=np_dtype),
                                 map_config, start_precision=start_precision)
     if extras is not None:
         extras["map_bf16"] = report.bf16

@@ -23,6 +23,7 @@ from ..io.sequence import FALLBACK_FPS, load_sequence, save_sequence, sequence_h
 from ..precision import add_precision_arguments, resolve_precision
 from ..skeleton import Skeleton
 from .chosen import GAP_SAMPLES, MAP_START
+from .density import density_for
 from .engine import COMBINE, FILL_SAMPLES, PROCEDURES, reconstruct
 from .guard import guard_map_fill
 from .map_config import MapConfig, chosen_map_config, map_field_names
@@ -253,8 +254,9 @@ def reconstruct_file(cfg: ReconstructConfig) -> Path:
         raise GraphMoGlowError(f"--map-set acts on --procedure map; this run's procedure is {procedure}")
     samples = cfg.samples if cfg.samples is not None else (GAP_SAMPLES if procedure == "gap" else FILL_SAMPLES)  # as the engine
     extras: dict = {}
+    density = density_for(model, map_cfg, dev) if procedure == "map" else None
     out = reconstruct(model, work, hidden, procedure, samples, cfg.combine, cfg.seed, start, map_cfg,
-                      precision, extras=extras)
+                      precision, extras=extras, density=density)
     out, guard_report = guard_map_fill(model, info, map_cfg, hidden, out, start) if procedure == "map" else (out, None)
     spread = extras.get("spread")
     if spread is not None and not prop.identity:

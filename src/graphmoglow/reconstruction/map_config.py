@@ -65,6 +65,13 @@ class MapConfig:
             familiar than this share of its validation windows keeps its start; None =
             `chosen.GUARD_QUANTILE`, 0 = off.  `map_impute` does not read it: the job applies the
             guard, with the reference the checkpoint carries (``ood_guard``).
+        reverse_model: a checkpoint (path or shipped name) whose flow scores the reversed take
+            in place of the model (a run of ``train --set direction=reversed``); "" = the model.
+        expert: a checkpoint whose flow joins the model's in both directions, a product of
+            experts (`density.MapDensity`): (1 - `expert_weight`) x the model's log-likelihood +
+            `expert_weight` x the expert's; "" = none.  Like `guard`, read by the job
+            (`density.density_for`), not by `map_impute`.
+        expert_weight: see `expert`, in (0, 1).
     """
 
     steps: int = 60
@@ -85,6 +92,9 @@ class MapConfig:
     bf16: bool = False
     progress: bool = False
     guard: float | None = None
+    reverse_model: str = ""
+    expert: str = ""
+    expert_weight: float = 0.5
 
     @property
     def uses_precision(self) -> bool:
@@ -108,6 +118,8 @@ class MapConfig:
             raise GraphMoGlowError("map prior weights must be >= 0")
         if self.min_gap < 0:
             raise GraphMoGlowError("map min_gap must be >= 0 frames")
+        if not 0 < self.expert_weight < 1:
+            raise GraphMoGlowError(f"map expert_weight is in (0, 1), got {self.expert_weight}")
         if self.guard is not None and not 0 <= self.guard < 1:
             raise GraphMoGlowError(f"map guard is a quantile in [0, 1), got {self.guard}")
 
