@@ -44,7 +44,7 @@ def test_the_guard_fires_below_the_references_quantile_and_sets_back_only_hidden
     low = {"quantiles": {"0.5": float(np.median(tau))}}
     fires = guard_fires(tau, low, 0.5)
     assert fires.tolist() == (tau < np.median(tau)).tolist() and 0 < fires.sum() < 4
-    assert not guard_fires(np.array([np.nan]), low, 0.5).any()  # nothing to judge by: never fires
+    assert guard_fires(np.array([np.nan]), low, 0.5).all()  # nothing to judge by: the start stays
     with pytest.raises(GraphMoGlowError, match="no quantile 0.2"):
         guard_fires(tau, low, 0.2)
     filled = clips + 1.0  # stand-ins: map's result everywhere off by 1 cm, the start = the clips

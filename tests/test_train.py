@@ -233,7 +233,7 @@ def test_a_reversed_direction_run_trains_and_validates_on_reversed_windows(data,
     from graphmoglow.config import TrainConfig
     from graphmoglow.data import load_prepared
     from graphmoglow.features import reverse, split
-    from graphmoglow.train import _val_subset
+    from graphmoglow.batches import validation_windows as _val_subset
 
     d = load_prepared(data)
     ds = d.window_dataset("train")

@@ -3,7 +3,8 @@
 Where it sits: between `graphmoglow.data`'s lazy `WindowDataset` and the training loop
 (`graphmoglow.train`): `WindowBatches` gives the window indices of step s (a seeded
 `DistributedSampler` permutation per epoch, each rank its share), `augment` slices those
-windows and mirrors, time-reverses and perturbs them.  Both depend on nothing but the run's
+windows and mirrors, time-reverses and perturbs them; `validation_windows` are what a run
+validates on (time-reversed for a run of the reversed direction).  Both depend on nothing but the run's
 seed, the step and the window index, so a resumed run sees the same batches.
 """
 
@@ -74,4 +75,17 @@ def augment(windows: WindowDataset, idx: np.ndarray, step: int, cfg: Any, skelet
         out[b] = x
         if cfg.noise_cm > 0:
             out[b, :, :pose_dim] += rng.normal(0.0, cfg.noise_cm, size=out[b, :, :pose_dim].shape)
+    return out
+
+
+def validation_windows(val: "WindowDataset", n: int, direction: str = "both") -> np.ndarray:
+    """At most `n` validation windows, evenly spaced; time-reversed (with the true step into
+    each window's first frame) for a run of the reversed direction."""
+    ids = np.arange(len(val)) if n <= 0 or len(val) <= n else np.linspace(0, len(val) - 1, n).round().astype(np.int64)
+    if direction != "reversed":
+        return val.batch(ids)
+    out = val.batch(ids).copy()
+    for b, i in enumerate(ids):
+        x = val.with_frame_before(int(i))
+        out[b] = reverse(x[1:], before=split(x[0])[1]) if len(x) > out.shape[1] else reverse(x)
     return out

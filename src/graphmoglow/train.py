@@ -48,9 +48,9 @@ from torch import nn
 
 from .checkpoint import read_checkpoint, saved_step, save_checkpoint, set_rng_state
 from .config import TRAINING_PRESETS, TrainConfig, resolve_config
+from .batches import validation_windows
 from .data import PreparedData, WindowBatches, WindowDataset, augment, load_prepared
 from .errors import GraphMoGlowError, InputFileError
-from .features import reverse, split
 from .models import MODELS, ModelConfig, MotionFlow, build_model
 from .optim import broadcast_module, lr_factor, make_optimizer, train_step  # noqa: F401 (lr_factor: re-exported)
 from .precision import add_precision_arguments, describe_device, resolve_precision
@@ -79,19 +79,6 @@ def training_windows(data: PreparedData, window: int = 0, exclude: str = "") -> 
     if len(val) == 0:
         raise InputFileError(data.root / "val.npz", "has no windows (validation needs some)")
     return train_ds, val
-
-
-def _val_subset(val: WindowDataset, n: int, direction: str = "both") -> np.ndarray:
-    """At most `n` validation windows, evenly spaced; time-reversed (with the true step into
-    each window's first frame) for a run of the reversed direction."""
-    ids = np.arange(len(val)) if n <= 0 or len(val) <= n else np.linspace(0, len(val) - 1, n).round().astype(np.int64)
-    if direction != "reversed":
-        return val.batch(ids)
-    out = val.batch(ids).copy()
-    for b, i in enumerate(ids):
-        x = val.with_frame_before(int(i))
-        out[b] = reverse(x[1:], before=split(x[0])[1]) if len(x) > out.shape[1] else reverse(x)
-    return out
 
 
 def data_summary(data: PreparedData, n_train: int, n_val: int, window: int = 0) -> dict:
@@ -197,7 +184,7 @@ def _setup(model_cfg: ModelConfig, train_cfg: TrainConfig, data_dir: str | Path,
                         bf16=train_cfg.precision == "bf16").to(dev)
     opt, sched = make_optimizer(model, train_cfg)
     return _Run(model, model, opt, sched, train_cfg, data, train_ds, final_ds,
-                _val_subset(val_ds, train_cfg.val_windows, train_cfg.direction), dev, rank == 0, world > 1, Path(out))
+                validation_windows(val_ds, train_cfg.val_windows, train_cfg.direction), dev, rank == 0, world > 1, Path(out))
 
 
 def final_batch_size(cfg: TrainConfig, data_window: int = 0) -> int:

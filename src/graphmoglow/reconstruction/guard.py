@@ -82,12 +82,15 @@ def validation_reference(model: Any, windows: np.ndarray, skeleton: Any, fps: fl
 
 
 def guard_fires(tau: np.ndarray, reference: dict, quantile: float) -> np.ndarray:
-    """(N,) bool: the takes whose typicality lies below the reference's `quantile` (NaN: a take
-    with nothing to judge by never fires)."""
+    """(N,) bool: the takes whose typicality lies below the reference's `quantile`, and those with
+    nothing to judge by (NaN: no frame observed with its whole history, as in a take shorter than
+    a gap plus twice the history): where the model cannot tell whether it knows a take, its
+    density does not overrule the start (round 10's rule let them through: on CMU takes of 23 and
+    28 frames `map` then lost to its start in 3 of 4 fills, docs/log/round-11.md)."""
     key = f"{quantile:g}"
     if key not in reference.get("quantiles", {}):
         raise GraphMoGlowError(f"the guard reference has no quantile {key} (it has {', '.join(reference['quantiles'])})")
-    return np.nan_to_num(np.asarray(tau, dtype=np.float64), nan=np.inf) < reference["quantiles"][key]
+    return np.nan_to_num(np.asarray(tau, dtype=np.float64), nan=-np.inf) < reference["quantiles"][key]
 
 
 def apply_guard(model: Any, hidden: np.ndarray, filled: np.ndarray, start: np.ndarray,
@@ -118,5 +121,5 @@ def guard_map_fill(model: Any, info: dict, map_cfg: Any, hidden: np.ndarray, fil
         return filled, {"applied": False, "why": why}
     out, fires, tau = apply_guard(model, hidden, filled, start, reference, q)
     return out, {"applied": True, "quantile": q, "threshold": reference["quantiles"][f"{q:g}"],
-                 "fired": int(fires.sum()), "takes": int(len(fires)),
+                 "fired": int(fires.sum()), "takes": int(len(fires)), "unjudged": int((~np.isfinite(tau)).sum()),
                  "typicality": [None if not np.isfinite(v) else round(float(v), 4) for v in tau[:100]]}

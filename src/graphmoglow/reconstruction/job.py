@@ -367,9 +367,12 @@ def reconstruct_command(args: argparse.Namespace) -> int:
         print("per joint (cm): " + ", ".join(f"{k} {v:.2f}" for k, v in seq.header["per_joint_error_cm"].items()))
     guard = seq.header.get("ood_guard") or {}
     if guard.get("fired"):
+        unjudged = guard.get("unjudged", 0)
         print(f"out-of-content guard: {guard['fired']} of {guard['takes']} takes look unlike the model's training "
               f"motion (typicality below its validation {guard['quantile']:g}-quantile, {guard['threshold']:.3f} "
-              "nats/coordinate): they keep map's start, the joint Gaussian's fill (--map-set guard=0: off)")
+              "nats/coordinate"
+              + (f"; {unjudged} with no frame observed with its whole history, nothing to judge by" if unjudged else "")
+              + "): they keep map's start, the joint Gaussian's fill (--map-set guard=0: off)")
     if seq.header.get("retarget"):
         r = seq.header["retarget"]
         if r.get("kind") == "per-bone":
