@@ -28,6 +28,7 @@ from graphmoglow.masks import protocol_mask
 from graphmoglow.metrics.errors import hidden_marker_error
 from graphmoglow.precision import add_precision_arguments, cpu_name, resolve_precision
 from graphmoglow.reconstruction import reconstruct
+from graphmoglow.reconstruction.density import density_for
 from graphmoglow.reconstruction.map_config import chosen_map_config
 from graphmoglow.reconstruction.starts import baseline_from_carried, fill_start
 
@@ -38,6 +39,8 @@ def main() -> None:
     p.add_argument("--gapflow", default="none", help="a GapFlow checkpoint, or none")
     p.add_argument("--map", default="mg-bandai2", help="an MG/STMG checkpoint carrying its start, or none")
     p.add_argument("--map-workers", type=int, default=2)
+    p.add_argument("--expert", default="", metavar="CKPT@W",
+                   help="also time map with CKPT's flow in its density at weight W (--map-set expert / expert_weight)")
     p.add_argument("--windows", type=int, default=0, help="use only the first N test windows (0 = all)")
     add_precision_arguments(p)
     p.add_argument("--map-batches", default="", help="comma-separated MapConfig.batch_size values to time "
@@ -67,15 +70,19 @@ def main() -> None:
         filler = baseline_from_carried(info["map_start"])
         methods["joint_gaussian"] = lambda x, h: filler.fill(x, h)
 
-        def run_map(x, h, bf16, batch=None):
-            cfg = chosen_map_config(mg, info, workers=a.map_workers, bf16=bf16, batch_size=batch)
+        def run_map(x, h, bf16, batch=None, **sets):
+            cfg = chosen_map_config(mg, info, workers=a.map_workers, bf16=bf16, batch_size=batch, **sets)
             metric = cfg.anchor_metric if cfg.uses_precision else None
             start, precision = fill_start(filler, x, h, metric)
-            return reconstruct(mg, x, h, "map", start=start, map_config=cfg, start_precision=precision)
+            return reconstruct(mg, x, h, "map", start=start, map_config=cfg, start_precision=precision,
+                               density=density_for(mg, cfg))  # an expert is loaded inside the timing
 
         methods["map"] = lambda x, h: run_map(x, h, numeric == "bf16")
         if a.both_precisions and numeric == "bf16":  # the other precision too, in the same process
             methods["map fp32"] = lambda x, h: run_map(x, h, False)
+        if a.expert:
+            ckpt, _, w = a.expert.rpartition("@")
+            methods["map + expert"] = lambda x, h: run_map(x, h, numeric == "bf16", expert=ckpt, expert_weight=float(w))
         for size in (int(v) for v in a.map_batches.split(",") if v):
             methods[f"map batch {size}"] = lambda x, h, size=size: run_map(x, h, numeric == "bf16", size)
     rows = []

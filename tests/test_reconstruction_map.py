@@ -494,3 +494,20 @@ def test_map_density_refuses_flows_that_do_not_fit():
     b, _ = tiny_model("mg", history=3)
     with pytest.raises(GraphMoGlowError, match="share skeleton, history"):
         MapDensity([(a, 1.0)], [(b, 1.0)])
+
+
+def test_map_with_a_density_leaves_its_flows_as_it_found_them():
+    # map freezes the flows in eval mode and restores their mode and precision afterwards; a
+    # density of eval-mode flows must not come back in training mode (dropout on: the guard's
+    # typicality after map would be noisy)
+    from graphmoglow.reconstruction.density import MapDensity
+
+    a, data = tiny_model("mg", seed=0)
+    b, _ = tiny_model("mg", seed=1)
+    a.eval(), b.eval()
+    clips = data[:2].astype(np.float32)
+    hidden = np.zeros(clips.shape[:2] + (a.n_joints,), bool)
+    hidden[:, :3, 18:21] = True
+    map_impute(MapDensity([(a, 0.5), (b, 0.5)]), clips, hidden, clips.copy(), MapConfig(steps=2))
+    assert not a.training and not b.training
+    assert all(p.requires_grad for p in a.parameters())

@@ -42,6 +42,7 @@ class MapDensity(nn.Module):
             if f.history != first.history or f.skeleton.names != first.skeleton.names or f.dim != first.dim:
                 raise GraphMoGlowError("the flows of one map density must share skeleton, history and dimension")
         self.flows = nn.ModuleList(flows)
+        self.train(first.training)  # the density's mode is its flows' (map restores it afterwards)
         self._forward = [(self._index(f), float(w)) for f, w in forward_terms]
         self._reverse = [(self._index(f), float(w)) for f, w in reverse_terms]
 
