@@ -69,7 +69,9 @@ def map_impute(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndar
     """Fill the hidden markers of `clips` by maximising the take's log-likelihood.
 
     Arguments:
-        model: a trained `MotionFlow` (its device and dtype are used throughout).
+        model: a trained `MotionFlow` (its device and dtype are used throughout), or a
+            `density.MapDensity` (flows and weights per direction: a reversed-direction model,
+            a product of experts).
         clips: (N, T, D) features, cm; hidden entries are ignored.
         hidden: (N, T, M) bool, True = hidden.
         start: (N, T, D) a complete take to start from (its observed entries are ignored).
