@@ -38,7 +38,7 @@ import torch
 from graphmoglow.atomic import save_json
 from graphmoglow.gapflow_io import load_model
 from graphmoglow.reconstruction.chosen import GAP_SAMPLES
-from graphmoglow.reconstruction.density import MapDensity
+from graphmoglow.reconstruction.density import density_for
 from graphmoglow.reconstruction.guard import guard_map_fill
 from graphmoglow.data import load_prepared
 from graphmoglow.masks import protocol_mask
@@ -128,15 +128,16 @@ def merge(metas: list[dict]) -> dict:
     return {**first, "rows": rows, "models": {k: v for meta in metas for k, v in meta["models"].items()}}
 
 
-def map_density(model, name: str, reverse: list[str], expert: list[str]):
-    """The density `map` ascends for model NAME: itself, or with the --reverse / --expert flows given for it."""
-    rev = [load_model(c)[0].eval() for n, _, c in (r.partition("=") for r in reverse) if n == name]
-    exp = [(load_model(c.rpartition("@")[0])[0].eval(), float(c.rpartition("@")[2]))
-           for n, _, c in (e.partition("=") for e in expert) if n == name]
-    if not rev and not exp:
-        return model
-    fwd = [(model, 1.0)] if not exp else [(model, 1.0 - exp[0][1]), exp[0]]
-    return MapDensity(fwd, [(rev[0], 1.0)] if rev else None)
+def density_sets(name: str, reverse: list[str], expert: list[str]) -> dict:
+    """The `MapConfig` fields of --reverse / --expert for model NAME (`density.density_for` reads them)."""
+    sets = {}
+    for n, _, c in (r.partition("=") for r in reverse):
+        if n == name:
+            sets["reverse_model"] = c
+    for n, _, c in (e.partition("=") for e in expert):
+        if n == name:
+            sets["expert"], sets["expert_weight"] = c.rpartition("@")[0], float(c.rpartition("@")[2])
+    return sets
 
 
 def main() -> int:
@@ -177,7 +178,8 @@ def main() -> int:
         model, info = load_model(path)
         model.eval()
         models[name] = (model, info)
-    densities = {name: map_density(model, name, a.reverse, a.expert) for name, (model, _) in models.items()}
+    densities = {name: density_for(model, chosen_map_config(model, info, **density_sets(name, a.reverse, a.expert)))
+                 for name, (model, info) in models.items()}  # loaded once, not per setting
     methods = a.methods.split(",")
     train = data.clips("train")
     start_name, start_kwargs = parse_start(MAP_START)  # the start map's settings were chosen from
@@ -229,7 +231,8 @@ def main() -> int:
                     t0 = time.perf_counter()
                     filled = reconstruct(model, truth, hidden, "fill", samples=a.samples, seed=a.seed)
                     add(kind, joints, "fill", name, score(filled, truth, hidden, skel, fps), time.perf_counter() - t0)
-                cfg = chosen_map_config(model, info, bf16=(resolve_precision(a.precision, 'cpu') == 'bf16') or None)
+                cfg = chosen_map_config(model, info, bf16=(resolve_precision(a.precision, 'cpu') == 'bf16') or None,
+                                        **density_sets(name, a.reverse, a.expert))
                 if "map" in methods and cfg.steps > 0:
                     t0 = time.perf_counter()  # map's time includes its start and the start's precision
                     metric = cfg.anchor_metric if cfg.uses_precision else None

@@ -59,19 +59,19 @@ def augment(windows: WindowDataset, idx: np.ndarray, step: int, cfg: Any, skelet
     sees the same batches.  A reversed window is reversed with the true step into its first
     frame (`WindowDataset.with_frame_before`), so every control it carries is a real one."""
     out = windows.batch(idx).copy()
-    if not (cfg.mirror or cfg.reverse or cfg.noise_cm > 0 or getattr(cfg, "direction", "both") == "reversed"):
+    always = getattr(cfg, "direction", "both") == "reversed"
+    if not (cfg.mirror or cfg.reverse or cfg.noise_cm > 0 or always):
         return out
     pose_dim = skeleton.pose_dim
     for b, i in enumerate(idx):
         rng = np.random.default_rng([cfg.seed, step, int(i)])
         u = rng.random(2)
-        reversing = getattr(cfg, "direction", "both") == "reversed" or (cfg.reverse and u[1] < 0.5)
+        reversing = always or (cfg.reverse and u[1] < 0.5)
         x = windows.with_frame_before(int(i)) if reversing else out[b]
         if cfg.mirror and u[0] < 0.5:
             x = mirror(x, skeleton)
         if reversing:
-            w = out.shape[1]
-            x = reverse(x[1:], before=split(x[0])[1]) if len(x) > w else reverse(x)
+            x = _reversed_window(x, out.shape[1])
         out[b] = x
         if cfg.noise_cm > 0:
             out[b, :, :pose_dim] += rng.normal(0.0, cfg.noise_cm, size=out[b, :, :pose_dim].shape)
@@ -86,6 +86,11 @@ def validation_windows(val: "WindowDataset", n: int, direction: str = "both") ->
         return val.batch(ids)
     out = val.batch(ids).copy()
     for b, i in enumerate(ids):
-        x = val.with_frame_before(int(i))
-        out[b] = reverse(x[1:], before=split(x[0])[1]) if len(x) > out.shape[1] else reverse(x)
+        out[b] = _reversed_window(val.with_frame_before(int(i)), out.shape[1])
     return out
+
+
+def _reversed_window(x: np.ndarray, w: int) -> np.ndarray:
+    """`WindowDataset.with_frame_before`'s (W + 1, D) -- or (W, D) where the clip has no frame
+    before -- time-reversed to W frames, with the true step into the first frame where there is one."""
+    return reverse(x[1:], before=split(x[0])[1]) if len(x) > w else reverse(x)

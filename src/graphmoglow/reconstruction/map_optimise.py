@@ -70,8 +70,7 @@ def map_impute(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndar
 
     Arguments:
         model: a trained `MotionFlow` (its device and dtype are used throughout), or a
-            `density.MapDensity` (flows and weights per direction: a reversed-direction model,
-            a product of experts).
+            `density.MapDensity` (flows and weights per direction).
         clips: (N, T, D) features, cm; hidden entries are ignored.
         hidden: (N, T, M) bool, True = hidden.
         start: (N, T, D) a complete take to start from (its observed entries are ignored).
