@@ -11,6 +11,7 @@ from graphmoglow.errors import GraphMoGlowError
 from graphmoglow.features import split
 from graphmoglow.reconstruction.map_config import MapConfig
 from graphmoglow.reconstruction.map_objective import crops as _crops
+from graphmoglow.reconstruction import map_optimise
 from graphmoglow.reconstruction.map_optimise import map_impute
 
 from gen_fixtures import tiny_model
@@ -308,7 +309,8 @@ def test_interior_objective_scores_conditioning_only_inside_gaps():
         MapConfig(interior_objective="global").validate()
 
 
-def test_workers_run_batches_side_by_side_with_the_same_result():
+def test_workers_run_batches_side_by_side_with_the_same_result(monkeypatch):
+    monkeypatch.setattr(map_optimise, "SIDES_MAX_TAKES", 0)  # batches side by side, not directions
     model, data = tiny_model("mg")
     clips, hidden, start = _take(model, data)
     clips, hidden, start = (np.concatenate([a] * 3) for a in (clips, hidden, start))  # more takes than one batch
@@ -511,3 +513,24 @@ def test_map_with_a_density_leaves_its_flows_as_it_found_them():
     map_impute(MapDensity([(a, 0.5), (b, 0.5)]), clips, hidden, clips.copy(), MapConfig(steps=2))
     assert not a.training and not b.training
     assert all(p.requires_grad for p in a.parameters())
+
+
+def test_directions_side_by_side_give_the_same_fill_and_objective(monkeypatch):
+    model, data = tiny_model("mg")
+    clips, hidden, start = _take(model, data)
+    inner = hidden.copy()
+    inner[:, 9:13, 5] = True  # an interior gap too: both directions carry a gradient
+    threads = torch.get_num_threads()
+    cfg = MapConfig(steps=5, lr=0.3, workers=2, interior_objective="joint", objective="local")
+    assert map_optimise.directions_side_by_side(cfg, len(clips))
+    assert not map_optimise.directions_side_by_side(MapConfig(workers=2, directions="forward"), len(clips))
+    assert not map_optimise.directions_side_by_side(cfg, 2 * map_optimise.SIDES_MAX_TAKES)
+    sides, rep_s = map_impute(model, clips, inner, start, cfg)
+    monkeypatch.setattr(map_optimise, "SIDES_MAX_TAKES", 0)
+    one, rep_1 = map_impute(model, clips, inner, start, MapConfig(steps=5, lr=0.3, interior_objective="joint",
+                                                                 objective="local", batch_size=len(clips)))
+    assert len(rep_s.iterations) == 1  # one batch, its two directions on two threads
+    assert not np.allclose(one, start)  # the iterations moved the fill
+    np.testing.assert_allclose(sides, one, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(rep_s.final_objective, rep_1.final_objective, rtol=1e-5)
+    assert np.array_equal(split(sides)[1], split(clips)[1]) and torch.get_num_threads() == threads

@@ -172,6 +172,27 @@ def _weighted(terms: list[tuple[Any, float]], seq: torch.Tensor, kept: Any, grad
     return total
 
 
+def _side(terms: list[tuple[Any, float]], seq_of: Callable[[torch.Tensor], torch.Tensor], kept: Any,
+          gradient_free: bool, first_hidden: int, p: torch.Tensor, grad: bool) -> tuple[torch.Tensor, Any]:
+    """One direction's (B,) value and its gradient with respect to `p` (None without one), on
+    the calling thread (grad mode is thread-local: it is set here from the caller's `grad`)."""
+    with torch.set_grad_enabled(grad):
+        q = p.detach().requires_grad_(grad)
+        value = _weighted(terms, seq_of(q), kept, gradient_free, first_hidden)
+        if not value.requires_grad:
+            return value.detach(), None
+        (g,) = torch.autograd.grad(value.sum(), q)
+    return value.detach(), g
+
+
+def _joined(p: torch.Tensor, value: torch.Tensor, g: Any) -> torch.Tensor:
+    """`value` (B,) as a function of `p` whose gradient is `g` (a take's value depends on its own
+    row of `p` alone): the direction's term, differentiable, without its graph."""
+    if g is None:
+        return value
+    return value + ((p - p.detach()) * g).sum(dim=tuple(range(1, p.dim())))
+
+
 def _conditioning(x: torch.Tensor, kept: Any) -> torch.Tensor | None:
     """`history_from` for `model.log_prob`: None = x itself (every gradient kept)."""
     if isinstance(kept, str):
@@ -181,11 +202,13 @@ def _conditioning(x: torch.Tensor, kept: Any) -> torch.Tensor | None:
 
 def build_objective(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndarray, starts: np.ndarray,
                     length: int, bones: tuple[np.ndarray, np.ndarray], cfg: MapConfig, precision: Any,
-                    weight: np.ndarray, interior: np.ndarray) -> Objective:
+                    weight: np.ndarray, interior: np.ndarray, pool: Any = None) -> Objective:
     """The `Objective` of one batch: takes `clips` (B, T, D) cm cropped at `starts` to `length`
     frames, `hidden` (B, T, M), the `start` fill, the anchor's per-entry `weight` and the
     `interior` gap entries (B, T, M), and the start's `precision` (a batch's share: the joint
-    metric's sparse matrices, or the gaussian metric's (group, blocks))."""
+    metric's sparse matrices, or the gaussian metric's (group, blocks)).  With a thread `pool`
+    (two threads), the forward and the reversed likelihood terms are scored side by side, each
+    with its own backward pass (`_side`): the same objective and gradient."""
     b, _, d = clips.shape
     m = n_joints_of(d)
     dev, dt = model.mean.device, model.mean.dtype
@@ -221,13 +244,23 @@ def build_objective(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np
 
     density = as_density(model)
 
+    def take(p: torch.Tensor, reverse_: bool) -> torch.Tensor:
+        flat = torch.where(mask, p, obs).reshape(b, length, 3 * m)
+        return torch.cat([flat.flip(1), rev_control], dim=-1) if reverse_ else torch.cat([flat, control], dim=-1)
+
+    sides = [(density.terms("forward"), False, keep, no_grad[0], first[0])]
+    if rev_control is not None:
+        sides.append((density.terms("reverse"), True, keep_rev, no_grad[1], first[1]))
+
     def objective(p: torch.Tensor) -> torch.Tensor:
         pose = torch.where(mask, p, obs)
-        flat = pose.reshape(b, length, 3 * m)
-        total = _weighted(density.terms("forward"), torch.cat([flat, control], dim=-1), keep, no_grad[0], first[0])
-        if rev_control is not None:
-            total = total + _weighted(density.terms("reverse"), torch.cat([flat.flip(1), rev_control], dim=-1),
-                                      keep_rev, no_grad[1], first[1])
+        if pool is None or len(sides) == 1:
+            total = sum(_weighted(terms, take(p, rev), kept, free, first_) for terms, rev, kept, free, first_ in sides)
+        else:  # each direction on its own thread, its gradient computed there, joined here
+            grad = torch.is_grad_enabled() and p.requires_grad
+            jobs = [pool.submit(_side, terms, lambda q, rev=rev: take(q, rev), kept, free, first_, p, grad)
+                    for terms, rev, kept, free, first_ in sides]
+            total = sum(_joined(p, *job.result()) for job in jobs)
         if anchored and joint is not None:  # 1/2 (W^1/2 d)^T Q (W^1/2 d) over each take's hidden entries
             q, take_of, entries = joint
             step = ((p - x0) * root_w).expand(b, length, m, 3)[entries].to(torch.float64)

@@ -119,10 +119,11 @@ def map_impute(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndar
         return _by_cluster(model, clips, hidden, start, cfg, record, start_precision, rows, own, out, report)
     starts, length = crops(hidden, h)
     bones = bone_pairs(model.skeleton.parents)
-    slices = batch_slices(n, cfg.batch_size, cfg.workers)
+    side_by_side = directions_side_by_side(cfg, n)
+    slices = batch_slices(n, cfg.batch_size, 1 if side_by_side else cfg.workers)
     report.bf16 = runs_bf16(cfg, slices)
 
-    def run(sl: slice):
+    def run(sl: slice, pool: Any = None):
         if start_precision is None:
             prec = None
         elif cfg.anchor_metric == "joint":
@@ -130,10 +131,10 @@ def map_impute(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndar
         else:
             prec = (start_precision.group[sl], start_precision.blocks)
         objective = build_objective(model, clips[sl], hidden[sl], start[sl], starts[sl], length, bones, cfg, prec,
-                                    weight[sl], interior[sl])
+                                    weight[sl], interior[sl], pool)
         return ascend(objective, cfg, record)
 
-    for sl, (filled, obj0, obj1, iters, snaps, trace) in _run_batches(model, run, slices, cfg):
+    for sl, (filled, obj0, obj1, iters, snaps, trace) in _run_batches(model, run, slices, cfg, side_by_side):
         _merge(out, sl, hidden, filled, m)
         for k, poses in snaps.items():
             if k not in report.snapshots:
@@ -216,11 +217,29 @@ def runs_bf16(cfg: MapConfig, slices: list[slice]) -> bool:
     return bool(cfg.bf16 and slices and max(sl.stop - sl.start for sl in slices) >= BF16_MIN_BATCH)
 
 
-def _run_batches(model: Any, run: Any, slices: list[slice], cfg: MapConfig):
+#: a job of fewer takes than this per thread runs each batch's two time directions side by side
+#: (`directions_side_by_side`) rather than its batches: a few takes make too few batches to keep
+#: the threads busy, and a small batch costs about what a larger one does.  2 threads, 60
+#: iterations (benchmarks/bench_map_sides.py): 0.67x the time for one take, 0.73-0.80x for 4,
+#: 1.02-1.03x for 12 (one bf16 batch against two fp32 ones)
+SIDES_MAX_TAKES = 6
+
+
+def directions_side_by_side(cfg: MapConfig, n: int) -> bool:
+    """Whether a job of `n` takes scores each batch's forward and reversed terms on two threads
+    (one torch thread each) instead of running `cfg.workers` batches side by side: both
+    directions are scored, two threads are there (``workers`` >= 2, or torch's own threads with
+    one worker), and there are fewer than `SIDES_MAX_TAKES` takes per thread."""
+    threads = cfg.workers if cfg.workers > 1 else torch.get_num_threads()
+    return cfg.directions == "both" and threads >= 2 and n < SIDES_MAX_TAKES * threads
+
+
+def _run_batches(model: Any, run: Any, slices: list[slice], cfg: MapConfig, side_by_side: bool = False):
     """Yield (slice, `run(slice)`) for every batch, one after another or `cfg.workers` side by
-    side (one torch thread each: torch releases the GIL inside its kernels), with the model
-    frozen in eval mode at `cfg.bf16` (fp32 where the batches are smaller than
-    `BF16_MIN_BATCH`) meanwhile; everything is restored afterwards."""
+    side (one torch thread each: torch releases the GIL inside its kernels) -- or, with
+    `side_by_side`, one after another with each batch's two directions on two threads (`run(slice,
+    pool)`) -- with the model frozen in eval mode at `cfg.bf16` (fp32 where the batches are
+    smaller than `BF16_MIN_BATCH`) meanwhile; everything is restored afterwards."""
     was_training = model.training
     grads = [p.requires_grad for p in model.parameters()]
     model.eval()
@@ -230,11 +249,15 @@ def _run_batches(model: Any, run: Any, slices: list[slice], cfg: MapConfig):
     model.set_bf16(runs_bf16(cfg, slices))
     threads, pool = torch.get_num_threads(), None
     try:
-        if cfg.workers == 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        if side_by_side:  # two direction threads share the workers' (or torch's) threads
+            torch.set_num_threads(max(1, (cfg.workers if cfg.workers > 1 else threads) // 2))
+            pool = ThreadPoolExecutor(2)
+            results = (run(sl, pool) for sl in slices)
+        elif cfg.workers == 1:
             results = map(run, slices)
         else:
-            from concurrent.futures import ThreadPoolExecutor
-
             torch.set_num_threads(1)
             pool = ThreadPoolExecutor(cfg.workers)
             results = pool.map(run, slices)
