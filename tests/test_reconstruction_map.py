@@ -447,7 +447,7 @@ def test_the_frames_before_the_first_hidden_one_are_split_off_exactly(monkeypatc
     split_calls, calls[:] = len(calls), []
     monkeypatch.setattr(map_objective, "SKIP_GRADIENT_FREE", False)
     slow, rep_slow = map_impute(model, clips, hidden, start, cfg)
-    assert split_calls == len(calls) + 6  # one head a call (6 calls: 5 steps + the last score)
+    assert split_calls == len(calls) + 1  # the head once: its frames are all observed, the same at every call
     assert not np.array_equal(split(fast)[0][hidden], split(start)[0][hidden])
     np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-5)
     np.testing.assert_allclose(rep_fast.final_objective, rep_slow.final_objective, rtol=1e-6)

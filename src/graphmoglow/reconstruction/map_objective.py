@@ -13,8 +13,10 @@ objective) -- is scored without autograd: its value still counts (the best itera
 the whole objective), its gradient is exactly zero, and its backward pass, most of an
 iteration's cost, is skipped (on the paper protocol, every hidden entry is such).  Likewise, in
 each direction the frames before the batch's first hidden frame hold no hidden entry: they are
-scored without autograd and their recurrent state is handed on to the rest (the paper protocol's
-reversed take: half of its scored frames).
+scored once per batch without autograd and their recurrent state is handed on to the rest at
+every iterate (the paper protocol's reversed take: half of its scored frames).  With a thread
+pool (`map_optimise.directions_side_by_side`: a job of a few takes), the two directions are
+scored on two threads, each with its own backward pass.
 """
 
 from __future__ import annotations
@@ -143,46 +145,68 @@ def gradient_free_directions(crop_hidden: np.ndarray, h: int, keep: Any, keep_re
     return forward, backward
 
 
-def direction_log_prob(model: Any, seq: torch.Tensor, kept: Any, gradient_free: bool, first_hidden: int) -> torch.Tensor:
+def direction_log_prob(model: Any, seq: torch.Tensor, kept: Any, gradient_free: bool, first_hidden: int,
+                       heads: dict | None = None) -> torch.Tensor:
     """(B,) the log-likelihood of one direction's take `seq` (B, L, D), differentiable where a
     gradient reaches a hidden entry: none when `gradient_free`; else the frames before
     `first_hidden` (the batch's first frame with a hidden entry) are scored without autograd and
-    their recurrent state is handed on (a frame's likelihood depends only on the frames up to it)."""
+    their recurrent state is handed on (a frame's likelihood depends only on the frames up to it).
+    Those frames are all observed, so their score and state are the same at every iterate:
+    with a `heads` dict (one per direction and batch) they are computed once and kept there."""
     h = model.history
     if gradient_free:
         with torch.no_grad():
             return model.log_prob(seq.detach()).sum(dim=1)
     if first_hidden <= h + 1:  # no frame, or one, is scored before the first hidden one: nothing to split off
         return model.log_prob(seq, history_from=_conditioning(seq, kept)).sum(dim=1)
-    with torch.no_grad():
-        head, state = model.log_prob_and_state(seq[:, :first_hidden].detach(), None, None)
+    if heads is not None and id(model) in heads:
+        head, state = heads[id(model)]
+    else:
+        with torch.no_grad():
+            head, state = model.log_prob_and_state(seq[:, :first_hidden].detach(), None, None)
+        if heads is not None:
+            heads[id(model)] = head, state
     tail = seq[:, first_hidden - h :]
     kept_tail = kept if isinstance(kept, str) else kept[:, first_hidden - h :]
     return head.sum(dim=1) + model.log_prob(tail, state=state, history_from=_conditioning(tail, kept_tail)).sum(dim=1)
 
 
 def _weighted(terms: list[tuple[Any, float]], seq: torch.Tensor, kept: Any, gradient_free: bool,
-              first_hidden: int) -> torch.Tensor:
+              first_hidden: int, heads: dict | None = None) -> torch.Tensor:
     """(B,) a direction's weighted sum of its flows' `direction_log_prob` (one flow of weight 1: its own)."""
     total = None
     for flow, w in terms:
-        term = direction_log_prob(flow, seq, kept, gradient_free, first_hidden)
+        term = direction_log_prob(flow, seq, kept, gradient_free, first_hidden, heads)
         term = term if w == 1.0 else w * term
         total = term if total is None else total + term
     return total
 
 
 def _side(terms: list[tuple[Any, float]], seq_of: Callable[[torch.Tensor], torch.Tensor], kept: Any,
-          gradient_free: bool, first_hidden: int, p: torch.Tensor, grad: bool) -> tuple[torch.Tensor, Any]:
+          gradient_free: bool, first_hidden: int, heads: dict, p: torch.Tensor, grad: bool) -> tuple[torch.Tensor, Any]:
     """One direction's (B,) value and its gradient with respect to `p` (None without one), on
     the calling thread (grad mode is thread-local: it is set here from the caller's `grad`)."""
     with torch.set_grad_enabled(grad):
         q = p.detach().requires_grad_(grad)
-        value = _weighted(terms, seq_of(q), kept, gradient_free, first_hidden)
+        value = _weighted(terms, seq_of(q), kept, gradient_free, first_hidden, heads)
         if not value.requires_grad:
             return value.detach(), None
         (g,) = torch.autograd.grad(value.sum(), q)
     return value.detach(), g
+
+
+def _likelihood(sides: list[tuple], take: Callable[[torch.Tensor, bool], torch.Tensor], p: torch.Tensor,
+                pose: torch.Tensor, pose_of: Callable[[torch.Tensor], torch.Tensor], pool: Any) -> torch.Tensor:
+    """(B,) the directions' log-likelihood terms at `p` (whose complete poses are `pose`, (B, L,
+    3M), and `pose_of(q)` at another `q`): one after another, or with a `pool` each on its own
+    thread, its gradient computed there and joined here."""
+    if pool is None or len(sides) == 1:
+        return sum(_weighted(terms, take(pose, rev), kept, free, first, heads)
+                   for terms, rev, kept, free, first, heads in sides)
+    grad = torch.is_grad_enabled() and p.requires_grad
+    jobs = [pool.submit(_side, terms, lambda q, rev=rev: take(pose_of(q), rev), kept, free, first, heads, p, grad)
+            for terms, rev, kept, free, first, heads in sides]
+    return sum(_joined(p, *job.result()) for job in jobs)
 
 
 def _joined(p: torch.Tensor, value: torch.Tensor, g: Any) -> torch.Tensor:
@@ -244,23 +268,19 @@ def build_objective(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np
 
     density = as_density(model)
 
-    def take(p: torch.Tensor, reverse_: bool) -> torch.Tensor:
-        flat = torch.where(mask, p, obs).reshape(b, length, 3 * m)
+    def take(flat: torch.Tensor, reverse_: bool) -> torch.Tensor:  # (B, L, 3M) poses -> a direction's take
         return torch.cat([flat.flip(1), rev_control], dim=-1) if reverse_ else torch.cat([flat, control], dim=-1)
 
-    sides = [(density.terms("forward"), False, keep, no_grad[0], first[0])]
+    # per direction: its flows, reversed or not, the conditioning kept, gradient-free, first hidden
+    # frame, and its cache of the frames before that one (`direction_log_prob`'s heads)
+    sides = [(density.terms("forward"), False, keep, no_grad[0], first[0], {})]
     if rev_control is not None:
-        sides.append((density.terms("reverse"), True, keep_rev, no_grad[1], first[1]))
+        sides.append((density.terms("reverse"), True, keep_rev, no_grad[1], first[1], {}))
 
     def objective(p: torch.Tensor) -> torch.Tensor:
         pose = torch.where(mask, p, obs)
-        if pool is None or len(sides) == 1:
-            total = sum(_weighted(terms, take(p, rev), kept, free, first_) for terms, rev, kept, free, first_ in sides)
-        else:  # each direction on its own thread, its gradient computed there, joined here
-            grad = torch.is_grad_enabled() and p.requires_grad
-            jobs = [pool.submit(_side, terms, lambda q, rev=rev: take(q, rev), kept, free, first_, p, grad)
-                    for terms, rev, kept, free, first_ in sides]
-            total = sum(_joined(p, *job.result()) for job in jobs)
+        total = _likelihood(sides, take, p, pose.reshape(b, length, 3 * m),
+                            lambda q: torch.where(mask, q, obs).reshape(b, length, 3 * m), pool)
         if anchored and joint is not None:  # 1/2 (W^1/2 d)^T Q (W^1/2 d) over each take's hidden entries
             q, take_of, entries = joint
             step = ((p - x0) * root_w).expand(b, length, m, 3)[entries].to(torch.float64)

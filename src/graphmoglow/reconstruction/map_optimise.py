@@ -119,8 +119,7 @@ def map_impute(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndar
         return _by_cluster(model, clips, hidden, start, cfg, record, start_precision, rows, own, out, report)
     starts, length = crops(hidden, h)
     bones = bone_pairs(model.skeleton.parents)
-    side_by_side = directions_side_by_side(cfg, n)
-    slices = batch_slices(n, cfg.batch_size, 1 if side_by_side else cfg.workers)
+    slices = batch_slices(n, cfg.batch_size, 1 if (side_by_side := directions_side_by_side(cfg, n)) else cfg.workers)
     report.bf16 = runs_bf16(cfg, slices)
 
     def run(sl: slice, pool: Any = None):
