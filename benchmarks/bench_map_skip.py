@@ -7,7 +7,8 @@ process on the same inputs, and the largest difference between the two fills.
 without autograd, and so are the frames before each direction's first hidden frame (their state
 handed on); off: everything under autograd.  Test windows, paper protocol, right arm hidden, the
 checkpoint's chosen settings from the joint Gaussian, bf16 and fp32.  Each figure: (wall of 11
-iterations - wall of 1) / 10.  The last line is JSON.
+iterations - wall of 1) / 10, after an untimed call (the first call also builds oneDNN's primitives,
+which made round 10's figures too low).  The last line is JSON.
 """
 
 from __future__ import annotations
@@ -47,6 +48,8 @@ def main() -> None:
         for skip in (True, False):
             map_objective.SKIP_GRADIENT_FREE = skip
             walls = []
+            warm = chosen_map_config(model, info, steps=1, tol=0.0, bf16=bf16)
+            map_impute(model, clips, hidden, start, warm, start_precision=precision)  # oneDNN builds its primitives
             for steps in (1, 11):
                 cfg = chosen_map_config(model, info, steps=steps, tol=0.0, bf16=bf16)
                 t0 = time.perf_counter()
