@@ -534,3 +534,24 @@ def test_directions_side_by_side_give_the_same_fill_and_objective(monkeypatch):
     np.testing.assert_allclose(sides, one, rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(rep_s.final_objective, rep_1.final_objective, rtol=1e-5)
     assert np.array_equal(split(sides)[1], split(clips)[1]) and torch.get_num_threads() == threads
+
+
+def test_workers_are_forked_processes_on_the_cpu_and_threads_elsewhere():
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+
+    model, _ = tiny_model("mg")
+    pool, results = map_optimise._worker_pool(model, lambda sl: sl.start, [slice(0, 1), slice(1, 2)], 2)
+    try:
+        assert list(results) == [0, 1]
+        forks = "fork" in mp.get_all_start_methods()
+        assert isinstance(pool, ProcessPoolExecutor if forks else ThreadPoolExecutor)
+    finally:
+        pool.shutdown()
+
+    class OnAnotherDevice:  # a model whose tensors are not on the CPU: never forked
+        mean = torch.zeros(1, device="meta")
+
+    pool, results = map_optimise._worker_pool(OnAnotherDevice(), lambda sl: sl.start, [slice(3, 4)], 2)
+    assert isinstance(pool, ThreadPoolExecutor) and list(results) == [3]
+    pool.shutdown()

@@ -233,6 +233,34 @@ def directions_side_by_side(cfg: MapConfig, n: int) -> bool:
     return cfg.directions == "both" and threads >= 2 and n < SIDES_MAX_TAKES * threads
 
 
+#: (run, slices) for the worker processes `_worker_pool` forks (they inherit it, and the model)
+_FORKED: Any = None
+
+
+def _forked(i: int) -> Any:
+    """A forked worker's batch `i` (one torch thread: OpenMP is not entered after a fork)."""
+    torch.set_num_threads(1)
+    run, slices = _FORKED
+    return run(slices[i])
+
+
+def _worker_pool(model: Any, run: Any, slices: list[slice], workers: int) -> tuple[Any, Any]:
+    """(pool, results) of `run` over `slices` on `workers` side by side: forked processes where
+    the OS forks and the model is on the CPU, else threads.  Threads share Python's lock over
+    the many small calls of an iteration: 88 windows on 2 cores ran 1.5-1.8x faster than on one
+    thread, forked processes 1.7-2.1x (docs/log/round-12.md); the fills are the same bit for bit."""
+    global _FORKED
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+
+    if "fork" in mp.get_all_start_methods() and model.mean.device.type == "cpu":
+        _FORKED = (run, slices)
+        pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("fork"))
+        return pool, pool.map(_forked, range(len(slices)))
+    pool = ThreadPoolExecutor(workers)
+    return pool, pool.map(run, slices)
+
+
 def _run_batches(model: Any, run: Any, slices: list[slice], cfg: MapConfig, side_by_side: bool = False):
     """Yield (slice, `run(slice)`) for every batch, one after another or `cfg.workers` side by
     side (one torch thread each: torch releases the GIL inside its kernels) -- or, with
@@ -258,14 +286,15 @@ def _run_batches(model: Any, run: Any, slices: list[slice], cfg: MapConfig, side
             results = map(run, slices)
         else:
             torch.set_num_threads(1)
-            pool = ThreadPoolExecutor(cfg.workers)
-            results = pool.map(run, slices)
+            pool, results = _worker_pool(model, run, slices, cfg.workers)
         if cfg.progress:
             from tqdm import tqdm
 
             results = tqdm(results, desc="map", unit="batch", total=len(slices))
         yield from zip(slices, results)
     finally:
+        global _FORKED
+        _FORKED = None
         if pool is not None:
             pool.shutdown(cancel_futures=True)
         torch.set_num_threads(threads)
