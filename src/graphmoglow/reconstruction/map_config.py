@@ -57,8 +57,10 @@ class MapConfig:
             early stop would take for convergence).
         batch_size: takes optimised together.
         workers: batches optimised side by side, one thread each (the takes split evenly over
-            them, at most `batch_size` a batch); on a 2-core CPU 2 beats one batch on 2 threads,
-            whose kernels are too small to share (benchmarks/bench_map.py).
+            them, at most `batch_size` a batch; forked processes on the CPU where the OS forks,
+            else threads); on a 2-core CPU 2 beats one batch on 2 threads, whose kernels are too
+            small to share (benchmarks/bench_map.py).  A job of a few takes runs each batch's two
+            time directions side by side instead (`map_optimise.directions_side_by_side`).
         bf16: bfloat16 autocast in the model's LSTMs / graph convolutions.
         progress: a tqdm bar over batches.
         guard: the out-of-content guard's quantile (`guard.py`): a take the model finds less
