@@ -427,6 +427,7 @@ def test_the_frames_before_the_first_hidden_one_are_split_off_exactly(monkeypatc
     # frame are scored without autograd, their state handed on -- the same fill as without.
     from graphmoglow.reconstruction import map_objective
 
+    monkeypatch.setattr(map_optimise, "SIDES_MAX_TAKES", 0)  # one process: its calls are counted here
     model, data = tiny_model("mg")
     clips = data[:4].astype(np.float32)
     t_len, h = clips.shape[1], model.history
@@ -525,7 +526,10 @@ def test_directions_side_by_side_give_the_same_fill_and_objective(monkeypatch):
     assert map_optimise.directions_side_by_side(cfg, len(clips))
     assert not map_optimise.directions_side_by_side(MapConfig(workers=2, directions="forward"), len(clips))
     assert not map_optimise.directions_side_by_side(cfg, 2 * map_optimise.SIDES_MAX_TAKES)
-    sides, rep_s = map_impute(model, clips, inner, start, cfg)
+    sides, rep_s = map_impute(model, clips, inner, start, cfg)  # forked processes where the OS forks
+    monkeypatch.setattr(map_optimise, "forks_here", lambda model: False)
+    threads_, _ = map_impute(model, clips, inner, start, cfg)  # threads
+    np.testing.assert_array_equal(threads_, sides)
     monkeypatch.setattr(map_optimise, "SIDES_MAX_TAKES", 0)
     one, rep_1 = map_impute(model, clips, inner, start, MapConfig(steps=5, lr=0.3, interior_objective="joint",
                                                                  objective="local", batch_size=len(clips)))
@@ -555,3 +559,26 @@ def test_workers_are_forked_processes_on_the_cpu_and_threads_elsewhere():
     pool, results = map_optimise._worker_pool(OnAnotherDevice(), lambda sl: sl.start, [slice(3, 4)], 2)
     assert isinstance(pool, ThreadPoolExecutor) and list(results) == [3]
     pool.shutdown()
+
+
+def test_a_failing_direction_process_stops_map_with_its_error():
+    from graphmoglow.reconstruction.side_processes import SideProcesses, forks_here
+
+    model, _ = tiny_model("mg")
+    if not forks_here(model):
+        pytest.skip("this OS does not fork")
+
+    def broken(q, grad):
+        raise ValueError("no such frame")
+
+    pool = SideProcesses()
+    pool.start([lambda q, grad: (q.sum(dim=(1, 2, 3)), 2 * q if grad else None), broken])
+    try:
+        with pytest.raises(GraphMoGlowError, match="ValueError: no such frame"):
+            pool(torch.ones(2, 3, 4, 3), True)
+    finally:
+        pool.close()
+    pool.start([lambda q, grad: (q.sum(dim=(1, 2, 3)), 2 * q if grad else None)])
+    (value, g), = pool(torch.ones(2, 3, 4, 3), True)
+    assert value.tolist() == [36.0, 36.0] and torch.equal(g, torch.full((2, 3, 4, 3), 2.0))
+    pool.close()

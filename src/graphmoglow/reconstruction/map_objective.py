@@ -30,6 +30,7 @@ import torch
 from ..features import n_joints_of, reverse, split
 from .density import as_density
 from .map_config import MapConfig
+from .side_processes import SideProcesses
 
 
 def crops(hidden: np.ndarray, h: int) -> tuple[np.ndarray, int]:
@@ -195,6 +196,20 @@ def _side(terms: list[tuple[Any, float]], seq_of: Callable[[torch.Tensor], torch
     return value.detach(), g
 
 
+def _sides(density: Any, kept: tuple[Any, Any], gradient_free: tuple[bool, bool], first: tuple[int, int],
+           reversed_too: bool, take: Callable, pose_of: Callable, pool: Any) -> list[tuple]:
+    """Per direction: its flows, reversed or not, the conditioning kept, gradient-free, first hidden
+    frame, and its cache of the frames before that one (`direction_log_prob`'s heads); with
+    `SideProcesses` as the `pool`, one process per direction is forked now, each with its own."""
+    sides = [(density.terms("forward"), False, kept[0], gradient_free[0], first[0], {})]
+    if reversed_too:
+        sides.append((density.terms("reverse"), True, kept[1], gradient_free[1], first[1], {}))
+    if isinstance(pool, SideProcesses) and len(sides) > 1:
+        pool.start([lambda q, grad, s=s: _side(s[0], lambda x: take(pose_of(x), s[1]), *s[2:], q, grad)
+                    for s in sides])
+    return sides
+
+
 def _likelihood(sides: list[tuple], take: Callable[[torch.Tensor, bool], torch.Tensor], p: torch.Tensor,
                 pose: torch.Tensor, pose_of: Callable[[torch.Tensor], torch.Tensor], pool: Any) -> torch.Tensor:
     """(B,) the directions' log-likelihood terms at `p` (whose complete poses are `pose`, (B, L,
@@ -204,6 +219,8 @@ def _likelihood(sides: list[tuple], take: Callable[[torch.Tensor, bool], torch.T
         return sum(_weighted(terms, take(pose, rev), kept, free, first, heads)
                    for terms, rev, kept, free, first, heads in sides)
     grad = torch.is_grad_enabled() and p.requires_grad
+    if isinstance(pool, SideProcesses):  # each direction's process holds its own function (`build_objective`)
+        return sum(_joined(p, value, g) for value, g in pool(p, grad))
     jobs = [pool.submit(_side, terms, lambda q, rev=rev: take(pose_of(q), rev), kept, free, first, heads, p, grad)
             for terms, rev, kept, free, first, heads in sides]
     return sum(_joined(p, *job.result()) for job in jobs)
@@ -266,21 +283,17 @@ def build_objective(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np
     any_hidden = crop_hidden.any(axis=(0, 2))  # (L,) frames where some take of the batch has a hidden entry
     first = (int(np.argmax(any_hidden)), int(np.argmax(any_hidden[::-1]))) if SKIP_GRADIENT_FREE else (0, 0)
 
-    density = as_density(model)
-
     def take(flat: torch.Tensor, reverse_: bool) -> torch.Tensor:  # (B, L, 3M) poses -> a direction's take
         return torch.cat([flat.flip(1), rev_control], dim=-1) if reverse_ else torch.cat([flat, control], dim=-1)
 
-    # per direction: its flows, reversed or not, the conditioning kept, gradient-free, first hidden
-    # frame, and its cache of the frames before that one (`direction_log_prob`'s heads)
-    sides = [(density.terms("forward"), False, keep, no_grad[0], first[0], {})]
-    if rev_control is not None:
-        sides.append((density.terms("reverse"), True, keep_rev, no_grad[1], first[1], {}))
+    def pose_of(q: torch.Tensor) -> torch.Tensor:  # (B, L, 3M) the complete poses at an iterate
+        return torch.where(mask, q, obs).reshape(b, length, 3 * m)
+
+    sides = _sides(as_density(model), (keep, keep_rev), no_grad, first, rev_control is not None, take, pose_of, pool)
 
     def objective(p: torch.Tensor) -> torch.Tensor:
         pose = torch.where(mask, p, obs)
-        total = _likelihood(sides, take, p, pose.reshape(b, length, 3 * m),
-                            lambda q: torch.where(mask, q, obs).reshape(b, length, 3 * m), pool)
+        total = _likelihood(sides, take, p, pose.reshape(b, length, 3 * m), pose_of, pool)
         if anchored and joint is not None:  # 1/2 (W^1/2 d)^T Q (W^1/2 d) over each take's hidden entries
             q, take_of, entries = joint
             step = ((p - x0) * root_w).expand(b, length, m, 3)[entries].to(torch.float64)

@@ -61,6 +61,7 @@ from ..errors import GraphMoGlowError
 from ..features import n_joints_of, split
 from .map_config import MapConfig, MapReport
 from .map_objective import Objective, bone_pairs, build_objective, crops, short_runs
+from .side_processes import SideProcesses, forks_here
 
 
 def map_impute(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndarray,
@@ -253,7 +254,7 @@ def _worker_pool(model: Any, run: Any, slices: list[slice], workers: int) -> tup
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 
-    if "fork" in mp.get_all_start_methods() and model.mean.device.type == "cpu":
+    if forks_here(model):
         _FORKED = (run, slices)
         pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("fork"))
         return pool, pool.map(_forked, range(len(slices)))
@@ -278,9 +279,9 @@ def _run_batches(model: Any, run: Any, slices: list[slice], cfg: MapConfig, side
     try:
         from concurrent.futures import ThreadPoolExecutor
 
-        if side_by_side:  # two direction threads share the workers' (or torch's) threads
+        if side_by_side:  # two direction processes (or threads) share the workers' (or torch's) threads
             torch.set_num_threads(max(1, (cfg.workers if cfg.workers > 1 else threads) // 2))
-            pool = ThreadPoolExecutor(2)
+            pool = SideProcesses() if forks_here(model) else ThreadPoolExecutor(2)
             results = (run(sl, pool) for sl in slices)
         elif cfg.workers == 1:
             results = map(run, slices)
