@@ -5,7 +5,8 @@
 With two threads (``workers=2``), `map` used to give each thread a batch of takes.  A job of a
 few takes (a user's take with one to three gaps) then leaves a thread idle or gives it a batch
 of one, and a small batch costs about what a large one does.  `map_optimise.directions_side_by_side`
-scores each batch's forward and reversed terms on the two threads instead, below
+scores each batch's forward and reversed terms side by side instead (two forked processes where
+the OS forks, else two threads), below
 `map_optimise.SIDES_MAX_TAKES` takes per thread.  This benchmark fills the same takes both ways
 in one process (``SIDES_MAX_TAKES`` set to 0 for "batches"), with the checkpoint's chosen settings
 from its carried start and `--steps` iterations, and prints the seconds, their ratio and the

@@ -14,9 +14,10 @@ the whole objective), its gradient is exactly zero, and its backward pass, most 
 iteration's cost, is skipped (on the paper protocol, every hidden entry is such).  Likewise, in
 each direction the frames before the batch's first hidden frame hold no hidden entry: they are
 scored once per batch without autograd and their recurrent state is handed on to the rest at
-every iterate (the paper protocol's reversed take: half of its scored frames).  With a thread
-pool (`map_optimise.directions_side_by_side`: a job of a few takes), the two directions are
-scored on two threads, each with its own backward pass.
+every iterate (the paper protocol's reversed take: half of its scored frames).  With a pool
+(`map_optimise.directions_side_by_side`: a job of a few takes), the two directions are scored
+side by side -- in two forked processes (`side_processes.SideProcesses`) or two threads -- each
+with its own backward pass.
 """
 
 from __future__ import annotations
@@ -197,33 +198,33 @@ def _side(terms: list[tuple[Any, float]], seq_of: Callable[[torch.Tensor], torch
 
 
 def _sides(density: Any, kept: tuple[Any, Any], gradient_free: tuple[bool, bool], first: tuple[int, int],
-           reversed_too: bool, take: Callable, pose_of: Callable, pool: Any) -> list[tuple]:
+           reversed_too: bool, take: Callable, pose_of: Callable, pool: Any) -> tuple[list[tuple], list[Callable]]:
     """Per direction: its flows, reversed or not, the conditioning kept, gradient-free, first hidden
-    frame, and its cache of the frames before that one (`direction_log_prob`'s heads); with
-    `SideProcesses` as the `pool`, one process per direction is forked now, each with its own."""
+    frame, and its cache of the frames before that one (`direction_log_prob`'s heads); and per
+    direction its function of (iterate, grad) -> (value, gradient) (`_side`), which a `pool`
+    runs.  With `SideProcesses` as the `pool`, one process per direction is forked now, each
+    inheriting its function."""
     sides = [(density.terms("forward"), False, kept[0], gradient_free[0], first[0], {})]
     if reversed_too:
         sides.append((density.terms("reverse"), True, kept[1], gradient_free[1], first[1], {}))
+    fns = [lambda q, grad, s=s: _side(s[0], lambda x: take(pose_of(x), s[1]), *s[2:], q, grad) for s in sides]
     if isinstance(pool, SideProcesses) and len(sides) > 1:
-        pool.start([lambda q, grad, s=s: _side(s[0], lambda x: take(pose_of(x), s[1]), *s[2:], q, grad)
-                    for s in sides])
-    return sides
+        pool.start(fns)
+    return sides, fns
 
 
-def _likelihood(sides: list[tuple], take: Callable[[torch.Tensor, bool], torch.Tensor], p: torch.Tensor,
-                pose: torch.Tensor, pose_of: Callable[[torch.Tensor], torch.Tensor], pool: Any) -> torch.Tensor:
+def _likelihood(sides: list[tuple], fns: list[Callable], take: Callable[[torch.Tensor, bool], torch.Tensor],
+                p: torch.Tensor, pose: torch.Tensor, pool: Any) -> torch.Tensor:
     """(B,) the directions' log-likelihood terms at `p` (whose complete poses are `pose`, (B, L,
-    3M), and `pose_of(q)` at another `q`): one after another, or with a `pool` each on its own
+    3M)): one after another, or with a `pool` each direction's function in its own process or
     thread, its gradient computed there and joined here."""
     if pool is None or len(sides) == 1:
         return sum(_weighted(terms, take(pose, rev), kept, free, first, heads)
                    for terms, rev, kept, free, first, heads in sides)
     grad = torch.is_grad_enabled() and p.requires_grad
-    if isinstance(pool, SideProcesses):  # each direction's process holds its own function (`build_objective`)
+    if isinstance(pool, SideProcesses):  # each process already holds its direction's function
         return sum(_joined(p, value, g) for value, g in pool(p, grad))
-    jobs = [pool.submit(_side, terms, lambda q, rev=rev: take(pose_of(q), rev), kept, free, first, heads, p, grad)
-            for terms, rev, kept, free, first, heads in sides]
-    return sum(_joined(p, *job.result()) for job in jobs)
+    return sum(_joined(p, *job.result()) for job in [pool.submit(fn, p, grad) for fn in fns])
 
 
 def _joined(p: torch.Tensor, value: torch.Tensor, g: Any) -> torch.Tensor:
@@ -247,9 +248,9 @@ def build_objective(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np
     """The `Objective` of one batch: takes `clips` (B, T, D) cm cropped at `starts` to `length`
     frames, `hidden` (B, T, M), the `start` fill, the anchor's per-entry `weight` and the
     `interior` gap entries (B, T, M), and the start's `precision` (a batch's share: the joint
-    metric's sparse matrices, or the gaussian metric's (group, blocks)).  With a thread `pool`
-    (two threads), the forward and the reversed likelihood terms are scored side by side, each
-    with its own backward pass (`_side`): the same objective and gradient."""
+    metric's sparse matrices, or the gaussian metric's (group, blocks)).  With a `pool` (two
+    threads, or `SideProcesses`), the forward and the reversed likelihood terms are scored side by
+    side, each with its own backward pass (`_side`): the same objective and gradient."""
     b, _, d = clips.shape
     m = n_joints_of(d)
     dev, dt = model.mean.device, model.mean.dtype
@@ -289,11 +290,12 @@ def build_objective(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np
     def pose_of(q: torch.Tensor) -> torch.Tensor:  # (B, L, 3M) the complete poses at an iterate
         return torch.where(mask, q, obs).reshape(b, length, 3 * m)
 
-    sides = _sides(as_density(model), (keep, keep_rev), no_grad, first, rev_control is not None, take, pose_of, pool)
+    sides, fns = _sides(as_density(model), (keep, keep_rev), no_grad, first, rev_control is not None, take, pose_of,
+                        pool)
 
     def objective(p: torch.Tensor) -> torch.Tensor:
         pose = torch.where(mask, p, obs)
-        total = _likelihood(sides, take, p, pose.reshape(b, length, 3 * m), pose_of, pool)
+        total = _likelihood(sides, fns, take, p, pose.reshape(b, length, 3 * m), pool)
         if anchored and joint is not None:  # 1/2 (W^1/2 d)^T Q (W^1/2 d) over each take's hidden entries
             q, take_of, entries = joint
             step = ((p - x0) * root_w).expand(b, length, m, 3)[entries].to(torch.float64)

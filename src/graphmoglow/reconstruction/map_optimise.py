@@ -226,8 +226,9 @@ SIDES_MAX_TAKES = 6
 
 
 def directions_side_by_side(cfg: MapConfig, n: int) -> bool:
-    """Whether a job of `n` takes scores each batch's forward and reversed terms on two threads
-    (one torch thread each) instead of running `cfg.workers` batches side by side: both
+    """Whether a job of `n` takes scores each batch's forward and reversed terms side by side (two
+    forked processes or threads, one torch thread each) instead of running `cfg.workers` batches
+    side by side: both
     directions are scored, two threads are there (``workers`` >= 2, or torch's own threads with
     one worker), and there are fewer than `SIDES_MAX_TAKES` takes per thread."""
     threads = cfg.workers if cfg.workers > 1 else torch.get_num_threads()
@@ -264,9 +265,9 @@ def _worker_pool(model: Any, run: Any, slices: list[slice], workers: int) -> tup
 
 def _run_batches(model: Any, run: Any, slices: list[slice], cfg: MapConfig, side_by_side: bool = False):
     """Yield (slice, `run(slice)`) for every batch, one after another or `cfg.workers` side by
-    side (one torch thread each: torch releases the GIL inside its kernels) -- or, with
-    `side_by_side`, one after another with each batch's two directions on two threads (`run(slice,
-    pool)`) -- with the model frozen in eval mode at `cfg.bf16` (fp32 where the batches are
+    side (one torch thread each, `_worker_pool`) -- or, with `side_by_side`, one after another
+    with each batch's two directions side by side (`run(slice, pool)`, a `SideProcesses` or two
+    threads) -- with the model frozen in eval mode at `cfg.bf16` (fp32 where the batches are
     smaller than `BF16_MIN_BATCH`) meanwhile; everything is restored afterwards."""
     was_training = model.training
     grads = [p.requires_grad for p in model.parameters()]
