@@ -9,7 +9,9 @@ fills both in this process, on the same inputs, with the threads torch has (set 
 compare them as ratios.  ``map`` runs with its checkpoint's chosen settings from the start the
 checkpoint carries (`--map-workers` side by side), at the precision `reconstruct` would choose
 (``--precision auto``: bf16 where the CPU runs it natively, else fp32); ``--map none`` leaves it
-out (minutes).  ``--gapflow`` adds a GapFlow checkpoint (none by default: none is shipped).
+out (minutes); ``--unsplit`` also times it with the MG's whole conditioning recomputed at every
+iterate (`nets.recurrent.SplitConditioning` off: round 12's path).  ``--gapflow`` adds a GapFlow
+checkpoint (none by default: none is shipped).
 Printed: seconds and hidden-marker error per method and workload; the last line is JSON.
 """
 
@@ -27,7 +29,7 @@ from graphmoglow.gapflow_io import load_model
 from graphmoglow.masks import protocol_mask
 from graphmoglow.metrics.errors import hidden_marker_error
 from graphmoglow.precision import add_precision_arguments, cpu_name, resolve_precision
-from graphmoglow.reconstruction import reconstruct
+from graphmoglow.reconstruction import map_objective, reconstruct
 from graphmoglow.reconstruction.density import density_for
 from graphmoglow.reconstruction.map_config import chosen_map_config
 from graphmoglow.reconstruction.starts import baseline_from_carried, fill_start
@@ -45,6 +47,8 @@ def main() -> None:
     add_precision_arguments(p)
     p.add_argument("--map-batches", default="", help="comma-separated MapConfig.batch_size values to time "
                                                      "beside the default (map only)")
+    p.add_argument("--unsplit", action="store_true",
+                   help="also time map with the whole conditioning at every iterate (map_objective.SPLIT_CONDITIONING off)")
     p.add_argument("--both-precisions", action="store_true",
                    help="where bf16 is chosen, time map in fp32 too (which precision suits map on this CPU)")
     a = p.parse_args()
@@ -80,6 +84,15 @@ def main() -> None:
         methods["map"] = lambda x, h: run_map(x, h, numeric == "bf16")
         if a.both_precisions and numeric == "bf16":  # the other precision too, in the same process
             methods["map fp32"] = lambda x, h: run_map(x, h, False)
+        if a.unsplit:
+            def unsplit(x, h):
+                map_objective.SPLIT_CONDITIONING = False
+                try:
+                    return run_map(x, h, numeric == "bf16")
+                finally:
+                    map_objective.SPLIT_CONDITIONING = True
+
+            methods["map unsplit"] = unsplit
         if a.expert:
             ckpt, _, w = a.expert.rpartition("@")
             methods["map + expert"] = lambda x, h: run_map(x, h, numeric == "bf16", expert=ckpt, expert_weight=float(w))

@@ -40,6 +40,7 @@ from graphmoglow.gapflow_io import load_model
 from graphmoglow.reconstruction.chosen import GAP_SAMPLES
 from graphmoglow.reconstruction.density import density_for
 from graphmoglow.reconstruction.guard import guard_map_fill
+from graphmoglow.reconstruction.job import parse_map_sets
 from graphmoglow.data import load_prepared
 from graphmoglow.masks import protocol_mask
 from graphmoglow.metrics.reconstruction import reconstruction_scores
@@ -61,8 +62,11 @@ def score(filled: np.ndarray, truth: np.ndarray, hidden: np.ndarray, skel, fps: 
     return {"error_cm": r["hidden_marker_error_cm"], "bone_rmse_cm": r["bone_rmse_cm"], "skate_cm_s": r["skate_cm_s"]}
 
 
-def render(meta: dict) -> str:
-    """Markdown: hidden-marker error per method, then bone RMSE / foot skate per method."""
+def tables(meta: dict) -> tuple[list[dict], str]:
+    """The table's three tables as ``{"caption", "columns", "rows"}`` (cells as printed; the
+    results page's form, experiments/results_page.py): hidden-marker error per method, `map` /
+    `gap` against the row's best classical fill, bone RMSE / foot skate per method; and the
+    seconds per setting (median) line."""
     rows = meta["rows"]
     cols = []
     for r in rows:
@@ -75,41 +79,53 @@ def render(meta: dict) -> str:
         if (r["joints"], r["kind"]) not in settings:
             settings.append((r["joints"], r["kind"]))
     cell = {(r["joints"], r["kind"], r["method"], r["model"]): r for r in rows}
-    out = [f"Hidden-marker error (cm), {meta['split']} split, {meta['n_windows']} windows; best per row in bold.", "",
-           "| setting | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    errors = []
     for j, k in settings:
         vals = [cell.get((j, k, m, mdl)) for m, mdl in cols]
         best = min((v["error_cm"] for v in vals if v), default=None)
-        txt = ["" if v is None else (f"**{v['error_cm']:.2f}**" if v["error_cm"] == best else f"{v['error_cm']:.2f}")
-               for v in vals]
-        out.append(f"| {j}, {k} | " + " | ".join(txt) + " |")
+        errors.append([f"{j}, {k}"] + ["" if v is None else (f"**{v['error_cm']:.2f}**" if v["error_cm"] == best
+                                                            else f"{v['error_cm']:.2f}") for v in vals])
+    out = [{"caption": f"Hidden-marker error (cm), {meta['split']} split, {meta['n_windows']} windows; best per row "
+                       "in bold.", "columns": ["setting"] + names, "rows": errors}]
     map_models = [(m, mdl) for m, mdl in cols if m in ("map", "gap")]
     if map_models:
         present = [b for b in CLASSICAL if any(m == b for m, _ in cols)]
-        out += ["", "`map` / `gap` / the best classical baseline of the row (" + ", ".join(present) + "); target <= 0.7.", "",
-                "| setting | best classical | " + " | ".join(f"{m} {x.upper()}" for m, x in map_models) + " |",
-                "|---|---|" + "---|" * len(map_models)]
+        ratio_rows = []
         for j, k in settings:
             classical = [(cell[(j, k, b, None)]["error_cm"], b) for b in CLASSICAL if (j, k, b, None) in cell]
             if not classical:
                 continue
             best, name = min(classical)
             ratios = [cell.get((j, k, m, x)) for m, x in map_models]
-            out.append(f"| {j}, {k} | {name} {best:.2f} | "
-                       + " | ".join("" if r is None else f"{r['error_cm'] / best:.2f}" for r in ratios) + " |")
-    out += ["", "Bone-length RMSE (cm) / foot skate (cm/s) of the reconstructed frames (ground truth: 0 / its skate).", "",
-            "| setting | ground truth skate | " + " | ".join(names) + " |", "|---|---|" + "---|" * len(names)]
+            ratio_rows.append([f"{j}, {k}", f"{name} {best:.2f}"]
+                              + ["" if r is None else f"{r['error_cm'] / best:.2f}" for r in ratios])
+        out.append({"caption": "`map` / `gap` / the best classical baseline of the row (" + ", ".join(present)
+                               + "); target <= 0.7.",
+                    "columns": ["setting", "best classical"] + [f"{m} {x.upper()}" for m, x in map_models],
+                    "rows": ratio_rows})
+    bone_rows = []
     for j, k in settings:
         gt = cell.get((j, k, "ground truth", None))
         vals = [cell.get((j, k, m, mdl)) for m, mdl in cols]
-        txt = ["" if v is None else f"{v['bone_rmse_cm']:.2f} / {v['skate_cm_s']:.1f}" for v in vals]
-        out.append(f"| {j}, {k} | {gt['skate_cm_s']:.1f} | " + " | ".join(txt) + " |")
+        bone_rows.append([f"{j}, {k}", f"{gt['skate_cm_s']:.1f}"]
+                         + ["" if v is None else f"{v['bone_rmse_cm']:.2f} / {v['skate_cm_s']:.1f}" for v in vals])
+    out.append({"caption": "Bone-length RMSE (cm) / foot skate (cm/s) of the reconstructed frames (ground truth: "
+                           "0 / its skate).", "columns": ["setting", "ground truth skate"] + names, "rows": bone_rows})
     walls = {}
     for r in rows:
         if r["method"] != "ground truth":
             walls.setdefault(" ".join(x for x in (r["method"], (r["model"] or "").upper()) if x), []).append(r["wall_s"])
-    out += ["", "Seconds per setting (median): " + ", ".join(f"{k} {np.median(v):.1f}" for k, v in walls.items())]
-    return "\n".join(out)
+    return out, ", ".join(f"{k} {np.median(v):.1f}" for k, v in walls.items())
+
+
+def render(meta: dict) -> str:
+    """Markdown of `tables`."""
+    parts, walls = tables(meta)
+    out = []
+    for t in parts:
+        out += [t["caption"], "", "| " + " | ".join(t["columns"]) + " |", "|" + "---|" * len(t["columns"])]
+        out += ["| " + " | ".join(r) + " |" for r in t["rows"]] + [""]
+    return "\n".join(out + ["Seconds per setting (median): " + walls])
 
 
 def merge(metas: list[dict]) -> dict:
@@ -128,9 +144,10 @@ def merge(metas: list[dict]) -> dict:
     return {**first, "rows": rows, "models": {k: v for meta in metas for k, v in meta["models"].items()}}
 
 
-def density_sets(name: str, reverse: list[str], expert: list[str]) -> dict:
-    """The `MapConfig` fields of --reverse / --expert for model NAME (`density.density_for` reads them)."""
-    sets = {}
+def density_sets(name: str, reverse: list[str], expert: list[str], map_set: list[str] = ()) -> dict:
+    """The `MapConfig` fields of --reverse / --expert / --map-set for model NAME (`density.density_for`
+    reads the first two)."""
+    sets = parse_map_sets([c for n, _, c in (m.partition("=") for m in map_set) if n == name])
     for n, _, c in (r.partition("=") for r in reverse):
         if n == name:
             sets["reverse_model"] = c
@@ -152,6 +169,8 @@ def main() -> int:
                     help="map's reversed term of MODEL scored by CKPT (a run of --set direction=reversed)")
     ap.add_argument("--expert", action="append", default=[], metavar="MODEL=CKPT@W",
                     help="map's density of MODEL: (1 - W) x its own log-likelihood + W x CKPT's, both directions")
+    ap.add_argument("--map-set", action="append", default=[], metavar="MODEL=KEY=VALUE",
+                    help="a MapConfig field of MODEL's map over its chosen settings (reconstruct's --map-set)")
     ap.add_argument("--kinds", default=",".join(KINDS))
     ap.add_argument("--joints", default=",".join(JOINTS))
     ap.add_argument("--methods", default=",".join(BASELINE_METHODS) + ",fill,map,gap")
@@ -160,9 +179,19 @@ def main() -> int:
     add_precision_arguments(ap)
     ap.add_argument("--seed", type=int, default=2, help="mask seed (2 = the test masks of choose_baselines)")
     ap.add_argument("--out")
+    ap.add_argument("--section", nargs=3, metavar=("TITLE", "LOG", "COMMAND"),
+                    help="with --show: also write the merged table to --out as a results-page section")
     a = ap.parse_args()
     if a.show:
-        print(render(merge([json.loads(Path(p).read_text()) for p in a.show])))
+        meta = merge([json.loads(Path(p).read_text()) for p in a.show])
+        if a.section:  # the results page's section (experiments/results_page.py)
+            title, log, command = a.section
+            parts, walls = tables(meta)
+            save_json(Path(a.out or ap.error("--section needs --out")),
+                      {"title": title, "tables": [{**t, "name": f"gap_{i}", "source": {"log": log, "command": command}}
+                                                  for i, t in enumerate(parts)],
+                       "seconds_per_setting_median": walls})
+        print(render(meta))
         return 0
     if not a.data or not a.out:
         ap.error("--data and --out are required (or --show JSON)")
@@ -178,7 +207,7 @@ def main() -> int:
         model, info = load_model(path)
         model.eval()
         models[name] = (model, info)
-    densities = {name: density_for(model, chosen_map_config(model, info, **density_sets(name, a.reverse, a.expert)))
+    densities = {name: density_for(model, chosen_map_config(model, info, **density_sets(name, a.reverse, a.expert, a.map_set)))
                  for name, (model, info) in models.items()}  # loaded once, not per setting
     methods = a.methods.split(",")
     train = data.clips("train")
@@ -193,7 +222,7 @@ def main() -> int:
         meta = {"data": a.data, "split": a.split, "every": a.every, "n_windows": n, "seed": a.seed,
                 "models": {k: {"checkpoint": c, "step": models[k][1]["step"]} for k, c in
                            (i.partition("=")[::2] for i in a.checkpoint)},
-                "reverse": a.reverse, "expert": a.expert,
+                "reverse": a.reverse, "expert": a.expert, "map_set": a.map_set,
                 "torch_threads": torch.get_num_threads(), "rows": rows}
         save_json(out, meta)
 
@@ -232,7 +261,7 @@ def main() -> int:
                     filled = reconstruct(model, truth, hidden, "fill", samples=a.samples, seed=a.seed)
                     add(kind, joints, "fill", name, score(filled, truth, hidden, skel, fps), time.perf_counter() - t0)
                 cfg = chosen_map_config(model, info, bf16=(resolve_precision(a.precision, 'cpu') == 'bf16') or None,
-                                        **density_sets(name, a.reverse, a.expert))
+                                        **density_sets(name, a.reverse, a.expert, a.map_set))
                 if "map" in methods and cfg.steps > 0:
                     t0 = time.perf_counter()  # map's time includes its start and the start's precision
                     metric = cfg.anchor_metric if cfg.uses_precision else None

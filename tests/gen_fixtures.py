@@ -14,11 +14,11 @@ from graphmoglow.models import ModelConfig, build_model
 from motion_fixtures import walking_clips
 
 
-def tiny_model(kind: str = "mg", history: int = 4, seed: int = 0):
+def tiny_model(kind: str = "mg", history: int = 4, seed: int = 0, lstm_layers: int = 1):
     rng = np.random.default_rng(seed)
     data = walking_clips(8, 16, rng)
     flat = data.reshape(-1, data.shape[-1])
-    cfg = ModelConfig(model=kind, flow_steps=2, hidden=8, lstm_layers=1, history=history, gcn_features=4,
+    cfg = ModelConfig(model=kind, flow_steps=2, hidden=8, lstm_layers=lstm_layers, history=history, gcn_features=4,
                       gcn_layers=1, stgcn_features=4, stgcn_layers=1, temporal_kernel=3, history_dropout=0.0)
     torch.manual_seed(seed)
     model = build_model(cfg, sk.BANDAI21, flat.mean(0), flat.std(0) + 1e-3)

@@ -241,3 +241,34 @@ def test_dropout_changes_the_likelihood_in_training_only(dropout):
     model.train()
     torch.manual_seed(0)
     assert not torch.allclose(model.log_prob(x), plain.log_prob(x))
+
+
+@pytest.mark.parametrize("name,layout,layers", [("mg", None, 1), ("mg", None, 2), ("mg", "graph", 2), ("stmg", None, 2)])
+def test_split_conditioning_gives_the_same_likelihood_and_gradient(name, layout, layers, monkeypatch):
+    # map's iterates change only the hidden entries: with `varying`, an MG projects the rest of
+    # its conditioning once per cache (nets.recurrent.SplitConditioning) and runs the LSTM's first
+    # layer step by step.  Same log-likelihood and the same gradient at the varying entries, also
+    # at a later call with the cache filled; an STMG (whose ST-GCN mixes every entry) ignores it.
+    from graphmoglow.nets import recurrent
+
+    monkeypatch.setattr(recurrent, "SPLIT_MIN_BATCH", 1)
+    calls = []
+    real = recurrent.CouplingNet._split_lstm
+    monkeypatch.setattr(recurrent.CouplingNet, "_split_lstm", lambda self, *a: calls.append(1) or real(self, *a))
+    model, _ = _model(name, layout, lstm_layers=layers)
+    x = _clips(3, H + 6)
+    vary = torch.zeros(x.shape, dtype=torch.bool)
+    vary[:, 2:5, 9:18] = True
+    cache = {}
+    for shift in (0.0, 1.5):  # the second call reads the cache the first filled
+        x_now = torch.where(vary, x + shift, x)
+        for history_from in (None, "detached"):
+            a, b = x_now.clone().requires_grad_(True), x_now.clone().requires_grad_(True)
+            la = model.log_prob(a, history_from=None if history_from is None else a.detach())
+            lb = model.log_prob(b, history_from=None if history_from is None else b.detach(), varying=(vary, cache))
+            (ga,), (gb,) = torch.autograd.grad(la.sum(), a), torch.autograd.grad(lb.sum(), b)
+            torch.testing.assert_close(lb, la, rtol=0, atol=1e-10)
+            torch.testing.assert_close(gb[vary], ga[vary], rtol=0, atol=1e-10)
+    assert (len(calls) > 0) == (name == "mg")  # the split path ran for MG, and only for MG
+    if name == "mg":
+        assert cache["columns"].numel() == 9 * H  # the 9 varying coordinates in each of the H history slots

@@ -582,3 +582,30 @@ def test_a_failing_direction_process_stops_map_with_its_error():
     (value, g), = pool(torch.ones(2, 3, 4, 3), True)
     assert value.tolist() == [36.0, 36.0] and torch.equal(g, torch.full((2, 3, 4, 3), 2.0))
     pool.close()
+
+
+@pytest.mark.parametrize("kind", ["paper", "interior"])
+def test_split_conditioning_changes_no_fill(kind, monkeypatch):
+    # map with the MG's constant conditioning projected once per batch and direction against the
+    # whole conditioning at every iterate: the same fill and objectives (float rounding), on the
+    # paper protocol's shape (local objective) and on interior gaps (the joint one inside).
+    from graphmoglow.nets import recurrent
+    from graphmoglow.reconstruction import map_objective
+
+    monkeypatch.setattr(recurrent, "SPLIT_MIN_BATCH", 1)
+    monkeypatch.setattr(map_optimise, "SIDES_MAX_TAKES", 0)  # one process: its calls are counted here
+    calls = []
+    real = recurrent.CouplingNet._split_lstm
+    monkeypatch.setattr(recurrent.CouplingNet, "_split_lstm", lambda self, *a: calls.append(1) or real(self, *a))
+    model, data = tiny_model("mg", lstm_layers=2)
+    h = model.history
+    clips, hidden, start = _take(model, data, hide_frames=slice(0, h) if kind == "paper" else slice(h + 1, h + 4))
+    cfg = MapConfig(steps=6, lr=0.3, objective="local", interior_objective="joint", bone=1.0)
+    fast, rep_fast = map_impute(model, clips, hidden, start, cfg)
+    assert calls
+    monkeypatch.setattr(map_objective, "SPLIT_CONDITIONING", False)
+    calls[:] = []
+    slow, rep_slow = map_impute(model, clips, hidden, start, cfg)
+    assert not calls and not np.array_equal(split(fast)[0][hidden], split(start)[0][hidden])
+    np.testing.assert_allclose(fast, slow, rtol=0, atol=5e-5)
+    np.testing.assert_allclose(rep_fast.final_objective, rep_slow.final_objective, rtol=1e-5)

@@ -43,7 +43,7 @@ chaining `log_prob_step` reproduces `log_prob`.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields
-from typing import Optional, cast
+from typing import Any, Optional, cast
 
 import numpy as np
 import torch
@@ -55,7 +55,7 @@ from .features import split
 from .flows import AffineCoupling, FlowStep, Glow, gaussian_log_prob
 from .nets.conditioning import MASK_FILLS, HistoryEncoder
 from .nets.graph import kernel_scales, partition_adjacency
-from .nets.recurrent import CouplingNet, LSTMState
+from .nets.recurrent import CouplingNet, LSTMState, SplitConditioning
 from .nets.stgcn import STGCN
 from .skeleton import Skeleton
 
@@ -277,13 +277,16 @@ class MotionFlow(nn.Module):
     # -- the API --------------------------------------------------------------------------
     def encode(self, clips: torch.Tensor, history_mask: Optional[torch.Tensor] = None,
                state: Optional[State] = None, history_from: Optional[torch.Tensor] = None,
-               ) -> tuple[torch.Tensor, torch.Tensor, State]:
+               varying: Optional[tuple[torch.Tensor, dict]] = None) -> tuple[torch.Tensor, torch.Tensor, State]:
         """Frames t >= H of clips (B, T, D) -> latent z (B, T-H, 3M), log|det dz/dpose_cm|
         (B, T-H) including the standardisation, and the state after the last frame.
 
         `history_mask` (B, T, M) bool, True = observed; `state` (default: zero) starts the
         couplings' LSTMs at frame H; `history_from` (B, T, D, default: clips) is what the
-        history conditioning is read from (`impute`'s "local" objective passes a detached copy)."""
+        history conditioning is read from (`impute`'s "local" objective passes a detached copy).
+        `varying`: (mask (B, T, D) bool of the entries that may change between the calls sharing
+        the dict, that dict): an MG's couplings then project the rest of the conditioning once
+        (`nets.recurrent.SplitConditioning`; same values up to float rounding)."""
         self._check(clips, "clips")
         if clips.shape[-2] <= self.history:
             raise GraphMoGlowError(f"clips have {clips.shape[-2]} frames; need more than history={self.history}")
@@ -292,24 +295,44 @@ class MotionFlow(nn.Module):
         xs = self._standardise(clips.to(self.mean.dtype))
         past = xs if history_from is None else self._standardise(history_from.to(self.mean.dtype))
         cond = self._conditioning(past, history_mask)
+        if varying is not None and history_mask is None:
+            cond = self._split(cond, *varying)
         target = self._to_nodes(split(xs[:, self.history :])[0])
         z, logdet, new_state = self.flow(target, cond, state)
         return z.reshape(*z.shape[:2], self.pose_dim), logdet + self._log_jacobian_std(), cast(State, new_state)
 
+    def _split(self, cond: torch.Tensor, mask: torch.Tensor, cache: dict) -> Any:
+        """`cond` (B, T-H, P) as a `SplitConditioning` whose varying columns are those a varying
+        entry of the window (`mask`, B x T x D) reaches: MG's flattened history only (an ST-GCN
+        mixes every entry into its features), and where at most half the columns vary."""
+        if self.encoder.blocks is not None or self.encoder.mask_channel:
+            return cond
+        if "columns" not in cache:
+            h, t = self.history, mask.shape[1]
+            pose, control = split(mask.to(torch.bool).any(dim=0))  # (T, M, 3), (T, 3)
+            pose = pose.reshape(t, -1)
+            hist = torch.stack([pose[s : s + t - h].any(dim=0) for s in range(h)])  # (H, 3M): slot s, entry
+            ctrl = torch.stack([control[s : s + t - h].any(dim=0) for s in range(h + 1)])  # (H + 1, 3)
+            cols = torch.cat([hist.reshape(-1), ctrl.reshape(-1)]).nonzero()[:, 0]
+            cache["columns"] = cols.to(cond.device) if len(cols) <= cond.shape[-1] // 2 else None
+        cols = cache["columns"]
+        return cond if cols is None else SplitConditioning(cond, cols, cache)
+
     def log_prob_and_state(self, clips: torch.Tensor, history_mask: Optional[torch.Tensor] = None,
                            state: Optional[State] = None, history_from: Optional[torch.Tensor] = None,
-                           ) -> tuple[torch.Tensor, State]:
+                           varying: Optional[tuple[torch.Tensor, dict]] = None) -> tuple[torch.Tensor, State]:
         """`log_prob` and the state after the last frame (to go on scoring the take from there)."""
-        z, logdet, state = self.encode(clips, history_mask, state, history_from)
+        z, logdet, state = self.encode(clips, history_mask, state, history_from, varying)
         return gaussian_log_prob(z[..., None, :]) + logdet, state
 
     def log_prob(self, clips: torch.Tensor, history_mask: Optional[torch.Tensor] = None,
-                 state: Optional[State] = None, history_from: Optional[torch.Tensor] = None) -> torch.Tensor:
+                 state: Optional[State] = None, history_from: Optional[torch.Tensor] = None,
+                 varying: Optional[tuple[torch.Tensor, dict]] = None) -> torch.Tensor:
         """log p (nats, cm space) of every frame t >= H of clips (B, T, D) -> (B, T - H).
 
         `history_mask` (B, T, M) bool, True = observed; `state` (default: zero) starts the
-        couplings' LSTMs at frame H; `history_from`: see `encode`."""
-        return self.log_prob_and_state(clips, history_mask, state, history_from)[0]
+        couplings' LSTMs at frame H; `history_from`, `varying`: see `encode`."""
+        return self.log_prob_and_state(clips, history_mask, state, history_from, varying)[0]
 
     def forward(self, clips: torch.Tensor, history_mask: Optional[torch.Tensor] = None) -> torch.Tensor:
         """Same as `log_prob` (so DistributedDataParallel's hooks see the training pass)."""

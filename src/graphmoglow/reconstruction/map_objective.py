@@ -137,6 +137,11 @@ def _kept_conditioning(cfg: MapConfig, interior: np.ndarray, crop_hidden: np.nda
 SKIP_GRADIENT_FREE = True
 
 
+#: whether `build_objective` lets an MG project its constant conditioning once per batch and
+#: direction (`nets.recurrent.SplitConditioning`; False: the whole conditioning at every iterate)
+SPLIT_CONDITIONING = True
+
+
 def gradient_free_directions(crop_hidden: np.ndarray, h: int, keep: Any, keep_rev: Any) -> tuple[bool, bool]:
     """Whether no gradient reaches the hidden entries (B, L, M) of a batch through its forward,
     and through its reversed, likelihood term: none lies at a scored frame (>= H of that
@@ -154,13 +159,15 @@ def direction_log_prob(model: Any, seq: torch.Tensor, kept: Any, gradient_free: 
     `first_hidden` (the batch's first frame with a hidden entry) are scored without autograd and
     their recurrent state is handed on (a frame's likelihood depends only on the frames up to it).
     Those frames are all observed, so their score and state are the same at every iterate:
-    with a `heads` dict (one per direction and batch) they are computed once and kept there."""
+    with a `heads` dict (one per direction and batch) they are computed once and kept there.
+    Where `heads` holds ``"varying"`` (B, L, D), the entries an iterate changes, the model also
+    projects the rest of its conditioning once (`MotionFlow.encode`'s `varying`)."""
     h = model.history
     if gradient_free:
         with torch.no_grad():
             return model.log_prob(seq.detach()).sum(dim=1)
     if first_hidden <= h + 1:  # no frame, or one, is scored before the first hidden one: nothing to split off
-        return model.log_prob(seq, history_from=_conditioning(seq, kept)).sum(dim=1)
+        return model.log_prob(seq, history_from=_conditioning(seq, kept), varying=_varying(heads, model, 0)).sum(dim=1)
     if heads is not None and id(model) in heads:
         head, state = heads[id(model)]
     else:
@@ -170,7 +177,16 @@ def direction_log_prob(model: Any, seq: torch.Tensor, kept: Any, gradient_free: 
             heads[id(model)] = head, state
     tail = seq[:, first_hidden - h :]
     kept_tail = kept if isinstance(kept, str) else kept[:, first_hidden - h :]
-    return head.sum(dim=1) + model.log_prob(tail, state=state, history_from=_conditioning(tail, kept_tail)).sum(dim=1)
+    return head.sum(dim=1) + model.log_prob(tail, state=state, history_from=_conditioning(tail, kept_tail),
+                                            varying=_varying(heads, model, first_hidden - h)).sum(dim=1)
+
+
+def _varying(heads: dict | None, model: Any, start: int) -> tuple[torch.Tensor, dict] | None:
+    """`MotionFlow.encode`'s `varying` for the take from frame `start` on: the entries an iterate
+    changes and the model's cache of its constant conditioning, kept in `heads`."""
+    if heads is None or "varying" not in heads:
+        return None
+    return heads["varying"][:, start:], heads.setdefault(("split", id(model), start), {})
 
 
 def _weighted(terms: list[tuple[Any, float]], seq: torch.Tensor, kept: Any, gradient_free: bool,
@@ -198,15 +214,18 @@ def _side(terms: list[tuple[Any, float]], seq_of: Callable[[torch.Tensor], torch
 
 
 def _sides(density: Any, kept: tuple[Any, Any], gradient_free: tuple[bool, bool], first: tuple[int, int],
-           reversed_too: bool, take: Callable, pose_of: Callable, pool: Any) -> tuple[list[tuple], list[Callable]]:
+           reversed_too: bool, take: Callable, pose_of: Callable, pool: Any,
+           varying: torch.Tensor | None = None) -> tuple[list[tuple], list[Callable]]:
     """Per direction: its flows, reversed or not, the conditioning kept, gradient-free, first hidden
-    frame, and its cache of the frames before that one (`direction_log_prob`'s heads); and per
+    frame, and its cache of the frames before that one (`direction_log_prob`'s heads, holding the
+    take's `varying` entries (B, L, D), reversed for the reversed take, unless None); and per
     direction its function of (iterate, grad) -> (value, gradient) (`_side`), which a `pool`
     runs.  With `SideProcesses` as the `pool`, one process per direction is forked now, each
     inheriting its function."""
-    sides = [(density.terms("forward"), False, kept[0], gradient_free[0], first[0], {})]
+    heads = [{} if varying is None else {"varying": v} for v in (varying, None if varying is None else varying.flip(1))]
+    sides = [(density.terms("forward"), False, kept[0], gradient_free[0], first[0], heads[0])]
     if reversed_too:
-        sides.append((density.terms("reverse"), True, kept[1], gradient_free[1], first[1], {}))
+        sides.append((density.terms("reverse"), True, kept[1], gradient_free[1], first[1], heads[1]))
     fns = [lambda q, grad, s=s: _side(s[0], lambda x: take(pose_of(x), s[1]), *s[2:], q, grad) for s in sides]
     if isinstance(pool, SideProcesses) and len(sides) > 1:
         pool.start(fns)
@@ -290,8 +309,10 @@ def build_objective(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np
     def pose_of(q: torch.Tensor) -> torch.Tensor:  # (B, L, 3M) the complete poses at an iterate
         return torch.where(mask, q, obs).reshape(b, length, 3 * m)
 
+    varying = torch.as_tensor(np.concatenate([np.repeat(crop_hidden, 3, axis=-1), np.zeros((b, length, d - 3 * m), bool)],
+                                             axis=-1), device=dev) if SPLIT_CONDITIONING else None
     sides, fns = _sides(as_density(model), (keep, keep_rev), no_grad, first, rev_control is not None, take, pose_of,
-                        pool)
+                        pool, varying)
 
     def objective(p: torch.Tensor) -> torch.Tensor:
         pose = torch.where(mask, p, obs)
