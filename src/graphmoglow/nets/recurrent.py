@@ -31,6 +31,13 @@ from .sgcn import SGCN
 
 LSTMState = tuple[torch.Tensor, torch.Tensor]
 
+
+def _lstm_update(gates: torch.Tensor, c: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """One LSTM cell update from its summed gates (B, 4H), PyTorch's order i, f, g, o -> (h, c)."""
+    i, f, g, o = gates.chunk(4, 1)
+    c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
+    return torch.sigmoid(o) * torch.tanh(c), c
+
 #: the smallest batch a `SplitConditioning` is used for (benchmarks/bench_map_split.py)
 SPLIT_MIN_BATCH = 12
 
@@ -133,17 +140,12 @@ class CouplingNet(nn.Module):
         `torch.lstm` (the function `nn.LSTM` calls); PyTorch's gate order i, f, g, o."""
         lstm = self.lstm
         b, t, f = feat.shape
-        if state is None:
-            zeros = feat.new_zeros(lstm.num_layers, b, lstm.hidden_size)
-            state = (zeros, zeros)
-        h0, c0 = state[0].to(feat.dtype), state[1].to(feat.dtype)
+        h0, c0 = self._state_or_zeros(state, feat)
         gates = cond.projected(lstm) + feat @ lstm.weight_ih_l0[:, :f].t()
         w_hh = lstm.weight_hh_l0.t()
         h, c, outs = h0[0], c0[0], []
         for k in range(t):
-            i, fo, g, o = torch.addmm(gates[:, k], h, w_hh).chunk(4, 1)
-            c = torch.sigmoid(fo) * c + torch.sigmoid(i) * torch.tanh(g)
-            h = torch.sigmoid(o) * torch.tanh(c)
+            h, c = _lstm_update(torch.addmm(gates[:, k], h, w_hh), c)
             outs.append(h)
         y = torch.stack(outs, 1)
         if lstm.num_layers == 1:
@@ -171,18 +173,18 @@ class CouplingNet(nn.Module):
 
     def _cell_step(self, inp: torch.Tensor, state: Optional[LSTMState]) -> tuple[torch.Tensor, LSTMState]:
         """One time step of the stacked LSTM (PyTorch's gate order i, f, g, o)."""
-        layers = self.lstm.num_layers
-        if state is None:
-            zeros = inp.new_zeros(layers, inp.shape[0], self.lstm.hidden_size)
-            state = (zeros, zeros)
-        h0, c0 = state[0].to(inp.dtype), state[1].to(inp.dtype)
+        h0, c0 = self._state_or_zeros(state, inp)
         hs, cs = [], []
         x = inp
         for k, (w, bias) in enumerate(self._packed()):
-            gates = torch.addmm(bias, torch.cat([x, h0[k]], 1), w.t())
-            i, f, g, o = gates.chunk(4, 1)
-            c = torch.sigmoid(f) * c0[k] + torch.sigmoid(i) * torch.tanh(g)
-            x = torch.sigmoid(o) * torch.tanh(c)
+            x, c = _lstm_update(torch.addmm(bias, torch.cat([x, h0[k]], 1), w.t()), c0[k])
             hs.append(x)
             cs.append(c)
         return x, (torch.stack(hs), torch.stack(cs))
+
+    def _state_or_zeros(self, state: Optional[LSTMState], like: torch.Tensor) -> LSTMState:
+        """(h, c), each (layers, B, H), in `like`'s dtype: `state`, or zeros without one."""
+        if state is None:
+            zeros = like.new_zeros(self.lstm.num_layers, like.shape[0], self.lstm.hidden_size)
+            return zeros, zeros
+        return state[0].to(like.dtype), state[1].to(like.dtype)
