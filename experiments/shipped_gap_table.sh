@@ -17,5 +17,5 @@ cp "$OUT/test.json" docs/results/gap_table_shipped_test.json
 cp "$OUT/practice.json" docs/results/practice_fills_shipped_test.json
 $PY experiments/gap_table.py --show docs/results/gap_table_shipped_test.json docs/results/practice_fills_shipped_test.json \
     --section "Gap filling with the shipped MG: every method x setting (test split, 58 windows, seed-2 masks)" \
-    "docs/log/round-13.md, \"The test table\"" "experiments/shipped_gap_table.sh" \
+    "docs/log/round-14.md, \"The test table\"" "experiments/shipped_gap_table.sh" \
     --out docs/results/gap_table_shipped.json

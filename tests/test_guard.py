@@ -14,23 +14,47 @@ from graphmoglow.reconstruction.guard import apply_guard, guard_fires, guard_ref
 from gen_fixtures import tiny_model
 
 
-def test_typicality_is_the_mean_log_likelihood_of_the_frames_observed_with_their_history():
+def test_typicality_is_the_mean_log_likelihood_of_the_frames_its_rule_scores():
     model, data = tiny_model("mg")
-    clips = data[:3].astype(np.float32)
+    clips = data[:4].astype(np.float32)
     n, t_len, _ = clips.shape
     h = model.history
     hidden = np.zeros((n, t_len, model.n_joints), bool)
-    hidden[1, : h + 2, 3] = True      # take 1: frames H+3.. are observed with their history
+    hidden[1, : h + 2, 3] = True      # take 1: frames H+2.. are observed, H+3.. with their history
     hidden[2, :, 0] = True            # take 2: nothing to judge by
-    tau = typicality(model, clips, hidden)
+    hidden[3, ::4, 5] = True          # take 3: short dropouts; no frame observed with its history
     with torch.no_grad():
-        logp = model.log_prob(torch.as_tensor(clips)).double().numpy()  # (N, T - H)
+        logp = model.log_prob(torch.as_tensor(clips)).double().numpy()  # (N, T - H): frame t at t - H
+    tau = typicality(model, clips, hidden)  # the default: frames observed themselves
     assert tau[0] == pytest.approx(logp[0].mean() / model.pose_dim, rel=1e-6)
-    # frame t (index t - H) is judged when frames t-H..t are all observed: t >= 2H + 2
-    assert tau[1] == pytest.approx(logp[1, h + 2 :].mean() / model.pose_dim, rel=1e-6)
+    assert tau[1] == pytest.approx(logp[1, 2:].mean() / model.pose_dim, rel=1e-6)
     assert np.isnan(tau[2])
+    kept = np.arange(h, t_len) % 4 != 0
+    assert tau[3] == pytest.approx(logp[3, kept].mean() / model.pose_dim, rel=1e-6)
+    old = typicality(model, clips, hidden, scored="history")  # round 10: frames t-H..t all observed
+    assert old[0] == pytest.approx(tau[0], rel=1e-9)
+    assert old[1] == pytest.approx(logp[1, h + 2 :].mean() / model.pose_dim, rel=1e-6)
+    assert np.isnan(old[2]) and np.isnan(old[3])
     with pytest.raises(GraphMoGlowError, match="complete take"):
         typicality(model, np.where(hidden.repeat(3, -1).any(-1, keepdims=True), np.nan, clips), hidden)
+    with pytest.raises(GraphMoGlowError, match="unknown typicality rule 'all'"):
+        typicality(model, clips, hidden, scored="all")
+
+
+def test_a_take_is_judged_by_the_rule_its_reference_was_computed_under():
+    model, data = tiny_model("mg")
+    clips = data[:4].astype(np.float32)
+    hidden = np.zeros(clips.shape[:2] + (model.n_joints,), bool)
+    hidden[:, ::4, 5] = True  # dropouts: the round-10 rule has nothing to judge by
+    new = guard_reference(model, clips, hidden)
+    assert new["scored"] == "observed" and np.isfinite(list(new["quantiles"].values())).all()
+    with pytest.raises(GraphMoGlowError, match="no validation window"):
+        guard_reference(model, clips, hidden, scored="history")
+    lowest = {"quantiles": {"0.5": -1e9}}  # a round-10 reference (no rule recorded): fires on NaN only
+    _, fired_old, tau_old = apply_guard(model, hidden, clips, clips, lowest, 0.5)
+    assert np.isnan(tau_old).all() and fired_old.all()
+    _, fired_new, tau_new = apply_guard(model, hidden, clips, clips, {**lowest, "scored": "observed"}, 0.5)
+    assert np.isfinite(tau_new).all() and not fired_new.any()
 
 
 def test_the_guard_fires_below_the_references_quantile_and_sets_back_only_hidden_entries():
@@ -41,7 +65,7 @@ def test_the_guard_fires_below_the_references_quantile_and_sets_back_only_hidden
     tau = typicality(model, clips, hidden)
     reference = guard_reference(model, clips, hidden)
     assert set(reference["quantiles"]) >= {"0.05", "0.5"} and reference["n_windows"] == 4
-    low = {"quantiles": {"0.5": float(np.median(tau))}}
+    low = {"quantiles": {"0.5": float(np.median(tau))}, "scored": "observed"}
     fires = guard_fires(tau, low, 0.5)
     assert fires.tolist() == (tau < np.median(tau)).tolist() and 0 < fires.sum() < 4
     assert guard_fires(np.array([np.nan]), low, 0.5).all()  # nothing to judge by: the start stays

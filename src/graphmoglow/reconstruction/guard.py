@@ -8,8 +8,13 @@ reference it compares with travels in the checkpoint (``ood_guard`` in its info,
 `guard_reference` at shipping time, `checkpoint.export_weights`), so the guard needs no data.
 
 The statistic, `typicality`: the flow's mean log-likelihood (nats per pose coordinate) of the
-take's frames that are observed together with their whole history -- the part of the take the
-model sees undisturbed.  The reference: its quantiles on the model's own validation windows
+take's frames whose own pose is observed (from frame H on), their history as the start fills it
+(``scored`` "observed", round 14).  Round 10's rule scored only frames observed together with their
+whole history; a take of many short dropouts has few or none of those (51 of 141 validation
+windows with both limbs dropping out have none), and the guard fired on 18 % of in-content
+dropout windows, against 2 % with this rule (docs/log/round-14.md).  A reference records the rule
+it was computed under, and a take is judged by the same one (a reference without one: round 10's).
+The reference: its quantiles on the model's own validation windows
 (each with the same mask, so the frames scored are alike).  A take below the reference's
 ``quantile`` keeps its start; the quantile was chosen on one left-out content (the Bandai-2
 "elderly" style, `experiments/out_of_content.py`) and checked on another ("run").
@@ -27,19 +32,28 @@ from ..errors import GraphMoGlowError
 QUANTILES = (0.01, 0.02, 0.05, 0.1, 0.2, 0.5)
 
 
-def typicality(model: Any, clips: np.ndarray, hidden: np.ndarray, batch: int = 64) -> np.ndarray:
-    """(N,) the flow's mean log-likelihood (nats per pose coordinate) of each take's frames that
-    are observed with their whole history; NaN for a take with no such frame.  `clips` (N, T, D)
-    is the take with its hidden entries filled by the start (they still reach the scored frames
-    through the couplings' recurrent state, so they must be plausible values, not zeros)."""
+#: which frames `typicality` scores: those observed themselves (round 14, the default), or
+#: those observed with their whole history (round 10; references saved without a rule used it)
+SCORED = ("observed", "history")
+
+
+def typicality(model: Any, clips: np.ndarray, hidden: np.ndarray, batch: int = 64,
+               scored: str = "observed") -> np.ndarray:
+    """(N,) the flow's mean log-likelihood (nats per pose coordinate) of each take's frames t >= H
+    that `scored` names (`SCORED`); NaN for a take with no such frame.  `clips` (N, T, D) is the
+    take with its hidden entries filled by the start (they reach the scored frames through the
+    history and the couplings' recurrent state, so they must be plausible values, not zeros)."""
     import torch
 
+    if scored not in SCORED:
+        raise GraphMoGlowError(f"unknown typicality rule {scored!r} (known: {', '.join(SCORED)})")
     h = model.history
     n, t_len, _ = clips.shape
     seen = ~np.asarray(hidden, dtype=bool).any(axis=-1)  # (N, T) frames with nothing hidden
     if t_len <= h:
         return np.full(n, np.nan)
-    run = np.stack([seen[:, t - h : t + 1].all(axis=1) for t in range(h, t_len)], axis=1)  # (N, T - H)
+    first = h if scored == "history" else 0  # frame t is judged when frames t-first..t are observed
+    run = np.stack([seen[:, t - first : t + 1].all(axis=1) for t in range(h, t_len)], axis=1)  # (N, T - H)
     total = np.zeros(n)
     dev, dt = model.mean.device, model.mean.dtype
     if not np.isfinite(clips).all():
@@ -54,14 +68,20 @@ def typicality(model: Any, clips: np.ndarray, hidden: np.ndarray, batch: int = 6
         return np.where(count > 0, total / np.maximum(count, 1) / model.pose_dim, np.nan)
 
 
-def guard_reference(model: Any, windows: np.ndarray, hidden: np.ndarray) -> dict:
-    """The reference a checkpoint keeps: quantiles of `typicality` on validation `windows` under
-    `hidden` (the masks of the settings it was chosen on)."""
-    tau = typicality(model, windows, hidden)
+def guard_reference(model: Any, windows: np.ndarray, hidden: np.ndarray, scored: str = "observed") -> dict:
+    """The reference a checkpoint keeps: quantiles of `typicality` (rule `scored`, recorded in it) on
+    validation `windows` under `hidden` (the masks of the settings it was chosen on)."""
+    tau = typicality(model, windows, hidden, scored=scored)
     tau = tau[np.isfinite(tau)]
     if not len(tau):
-        raise GraphMoGlowError("guard reference: no validation window has a frame observed with its history")
-    return {"quantiles": {f"{q:g}": float(np.quantile(tau, q)) for q in QUANTILES}, "n_windows": int(len(tau))}
+        raise GraphMoGlowError("guard reference: no validation window has a frame its rule scores")
+    return {"quantiles": {f"{q:g}": float(np.quantile(tau, q)) for q in QUANTILES}, "n_windows": int(len(tau)),
+            "scored": scored}
+
+
+def reference_rule(reference: dict) -> str:
+    """The typicality rule a reference was computed under (saved before round 14: "history")."""
+    return reference.get("scored", "history")
 
 
 #: the masks a reference is computed under: the paper protocol (hidden in the first H frames) for
@@ -69,7 +89,8 @@ def guard_reference(model: Any, windows: np.ndarray, hidden: np.ndarray) -> dict
 REFERENCE_SETTINGS = ("right_arm", "left_leg", "right_arm+left_leg", "random4")
 
 
-def validation_reference(model: Any, windows: np.ndarray, skeleton: Any, fps: float, start_filler: Any) -> dict:
+def validation_reference(model: Any, windows: np.ndarray, skeleton: Any, fps: float, start_filler: Any,
+                         scored: str = "observed") -> dict:
     """`guard_reference` on validation `windows` (N, T, D) under `REFERENCE_SETTINGS`' paper-protocol
     masks, each take filled by `start_filler` (the fill `map` starts from) -- what shipping stores
     and `experiments/choose_guard.py` judges by."""
@@ -78,13 +99,13 @@ def validation_reference(model: Any, windows: np.ndarray, skeleton: Any, fps: fl
     n, t_len, _ = windows.shape
     masks = [protocol_mask(s, skeleton, n, t_len, model.history, "paper", fps, 1) for s in REFERENCE_SETTINGS]
     filled = np.concatenate([start_filler.fill(windows, h) for h in masks])
-    return guard_reference(model, filled, np.concatenate(masks))
+    return guard_reference(model, filled, np.concatenate(masks), scored)
 
 
 def guard_fires(tau: np.ndarray, reference: dict, quantile: float) -> np.ndarray:
     """(N,) bool: the takes whose typicality lies below the reference's `quantile`, and those with
-    nothing to judge by (NaN: no frame observed with its whole history, as in a take shorter than
-    a gap plus twice the history): where the model cannot tell whether it knows a take, its
+    nothing to judge by (NaN: no frame the rule scores, as in a take whose every frame after the
+    first H has a hidden marker): where the model cannot tell whether it knows a take, its
     density does not overrule the start (round 10's rule let them through: on CMU takes of 23 and
     28 frames `map` then lost to its start in 3 of 4 fills, docs/log/round-11.md)."""
     key = f"{quantile:g}"
@@ -99,7 +120,7 @@ def apply_guard(model: Any, hidden: np.ndarray, filled: np.ndarray, start: np.nd
     (N,) bool of those takes and their (N,) typicality (judged on the take as `start` fills it)."""
     from .sequential import _poses
 
-    tau = typicality(model, start, hidden)
+    tau = typicality(model, start, hidden, scored=reference_rule(reference))
     fires = guard_fires(tau, reference, quantile)
     out = filled.copy()
     mask = hidden & fires[:, None, None]
