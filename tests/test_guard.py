@@ -99,6 +99,7 @@ def test_reconstruct_applies_the_guard_the_checkpoint_carries_and_guard_0_turns_
     assert "out-of-content guard: 2 of 2 takes" in capsys.readouterr().out
     guarded = load_sequence(tmp_path / "guarded.npz")
     assert guarded.header["ood_guard"]["fired"] == 2 and guarded.header["ood_guard"]["applied"]
+    assert guarded.header["ood_guard"]["scored"] == "history"  # a reference without a rule: round 10's
     assert main(args + ["--map-set", "steps=0", "--out", str(tmp_path / "start.npz")]) == 0  # map's start itself
     assert np.array_equal(guarded.clips, load_sequence(tmp_path / "start.npz").clips)
     assert main(args + ["--map-set", "guard=0", "--out", str(tmp_path / "off.npz")]) == 0

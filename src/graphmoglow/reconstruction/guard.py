@@ -142,5 +142,6 @@ def guard_map_fill(model: Any, info: dict, map_cfg: Any, hidden: np.ndarray, fil
         return filled, {"applied": False, "why": why}
     out, fires, tau = apply_guard(model, hidden, filled, start, reference, q)
     return out, {"applied": True, "quantile": q, "threshold": reference["quantiles"][f"{q:g}"],
+                 "scored": reference_rule(reference),
                  "fired": int(fires.sum()), "takes": int(len(fires)), "unjudged": int((~np.isfinite(tau)).sum()),
                  "typicality": [None if not np.isfinite(v) else round(float(v), 4) for v in tau[:100]]}

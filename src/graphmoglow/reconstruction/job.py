@@ -371,7 +371,9 @@ def reconstruct_command(args: argparse.Namespace) -> int:
         print(f"out-of-content guard: {guard['fired']} of {guard['takes']} takes look unlike the model's training "
               f"motion (typicality below its validation {guard['quantile']:g}-quantile, {guard['threshold']:.3f} "
               "nats/coordinate"
-              + (f"; {unjudged} with no frame observed with its whole history, nothing to judge by" if unjudged else "")
+              + (f"; {unjudged} with nothing to judge by: no frame observed "
+                 + ("with its whole history" if guard.get("scored") == "history" else "in full after the first history frames")
+                 if unjudged else "")
               + "): they keep map's start, the joint Gaussian's fill (--map-set guard=0: off)")
     if seq.header.get("retarget"):
         r = seq.header["retarget"]
