@@ -24,11 +24,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from gap_table import JOINTS  # noqa: E402
-from guard_fire_rate import _shipped  # noqa: E402
+from guard_fire_rate import shipped  # noqa: E402
 from out_of_content import _per_window  # noqa: E402
 
 from graphmoglow.atomic import save_json  # noqa: E402
-from graphmoglow.checkpoint import load_checkpoint  # noqa: E402
 from graphmoglow.data import load_prepared  # noqa: E402
 from graphmoglow.masks import protocol_mask  # noqa: E402
 from graphmoglow.precision import resolve_precision  # noqa: E402
@@ -50,9 +49,8 @@ def main() -> int:
     a = ap.parse_args()
     data = load_prepared(a.data)
     w_all = data.windows("val").astype(np.float32)
-    model, start_filler = _shipped(a.checkpoint)
+    model, start_filler, info = shipped(a.checkpoint)
     references = {r: validation_reference(model, w_all, data.skeleton, data.fps, start_filler, r) for r in SCORED}
-    _, info = load_checkpoint(a.checkpoint)
     cfg = chosen_map_config(model, info, bf16=(resolve_precision("auto", "cpu") == "bf16") or None, workers=a.workers)
     w = w_all[:: a.every]
     rows = []

@@ -24,11 +24,10 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from guard_fire_rate import _shipped  # noqa: E402
+from guard_fire_rate import shipped  # noqa: E402
 from out_of_content import _per_window  # noqa: E402
 
 from graphmoglow.atomic import save_json  # noqa: E402
-from graphmoglow.checkpoint import load_checkpoint  # noqa: E402
 from graphmoglow.data import load_prepared  # noqa: E402
 from graphmoglow.features import reverse  # noqa: E402
 from graphmoglow.masks import protocol_mask  # noqa: E402
@@ -55,8 +54,7 @@ def main() -> int:
     a = ap.parse_args()
     data = load_prepared(a.data)
     w = data.windows("val").astype(np.float32)[:: a.every]
-    model, start_filler = _shipped(a.checkpoint)
-    _, info = load_checkpoint(a.checkpoint)
+    model, start_filler, info = shipped(a.checkpoint)
     cfg = chosen_map_config(model, info, bf16=(resolve_precision("auto", "cpu") == "bf16") or None, workers=1)
     truth_ll = log_likelihood(model, w)
     rows = []

@@ -55,7 +55,7 @@ def main() -> int:
         windows = {inside: windows_of(data, a.exclude, inside, a.every_in if inside else a.every) for inside in (False, True)}
         reference_windows = windows_of(data, a.exclude, True, 1)
     else:  # a shipped model: the start it carries, every validation window in content
-        data, model, jg = load_prepared(a.data), *_shipped(a.checkpoint)
+        (model, jg, _), data = shipped(a.checkpoint), load_prepared(a.data)
         reference_windows = data.windows("val").astype(np.float32)
         windows = {True: reference_windows[:: a.every_in]}
     rules = a.scored.split(",")
@@ -79,12 +79,12 @@ def main() -> int:
     return 0
 
 
-def _shipped(name: str):
-    """(the flow in fp32, the start its file carries)."""
+def shipped(name: str):
+    """(the flow in fp32 and eval mode, the start its file carries, its info) -- one read of the file."""
     model, info = load_checkpoint(name)
     model.set_bf16(False)
     model.eval()
-    return model, baseline_from_carried(info["map_start"])
+    return model, baseline_from_carried(info["map_start"]), info
 
 
 if __name__ == "__main__":
