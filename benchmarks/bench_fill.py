@@ -10,7 +10,8 @@ compare them as ratios.  ``map`` runs with its checkpoint's chosen settings from
 checkpoint carries (`--map-workers` side by side), at the precision `reconstruct` would choose
 (``--precision auto``: bf16 where the CPU runs it natively, else fp32); ``--map none`` leaves it
 out (minutes); ``--unsplit`` also times it with the MG's whole conditioning recomputed at every
-iterate (`nets.recurrent.SplitConditioning` off: round 12's path).  ``--gapflow`` adds a GapFlow
+iterate (`nets.recurrent.SplitConditioning` off: round 12's path); ``--round13`` with it off only in
+a direction scored for its value alone (round 13's path).  ``--gapflow`` adds a GapFlow
 checkpoint (none by default: none is shipped).
 Printed: seconds and hidden-marker error per method and workload; the last line is JSON.
 """
@@ -49,6 +50,9 @@ def main() -> None:
                                                      "beside the default (map only)")
     p.add_argument("--unsplit", action="store_true",
                    help="also time map with the whole conditioning at every iterate (map_objective.SPLIT_CONDITIONING off)")
+    p.add_argument("--round13", action="store_true",
+                   help="also time map with a gradient-free direction's whole conditioning at every iterate "
+                        "(map_objective.SPLIT_GRADIENT_FREE off: round 13's path)")
     p.add_argument("--both-precisions", action="store_true",
                    help="where bf16 is chosen, time map in fp32 too (which precision suits map on this CPU)")
     a = p.parse_args()
@@ -93,6 +97,15 @@ def main() -> None:
                     map_objective.SPLIT_CONDITIONING = True
 
             methods["map unsplit"] = unsplit
+        if a.round13:
+            def round13(x, h):
+                map_objective.SPLIT_GRADIENT_FREE = False
+                try:
+                    return run_map(x, h, numeric == "bf16")
+                finally:
+                    map_objective.SPLIT_GRADIENT_FREE = True
+
+            methods["map round13"] = round13
         if a.expert:
             ckpt, _, w = a.expert.rpartition("@")
             methods["map + expert"] = lambda x, h: run_map(x, h, numeric == "bf16", expert=ckpt, expert_weight=float(w))

@@ -596,13 +596,22 @@ def test_split_conditioning_changes_no_fill(kind, monkeypatch):
     monkeypatch.setattr(map_optimise, "SIDES_MAX_TAKES", 0)  # one process: its calls are counted here
     calls = []
     real = recurrent.CouplingNet._split_lstm
-    monkeypatch.setattr(recurrent.CouplingNet, "_split_lstm", lambda self, *a: calls.append(1) or real(self, *a))
+    monkeypatch.setattr(recurrent.CouplingNet, "_split_lstm",
+                        lambda self, *a: calls.append(torch.is_grad_enabled()) or real(self, *a))
     model, data = tiny_model("mg", lstm_layers=2)
     h = model.history
     clips, hidden, start = _take(model, data, hide_frames=slice(0, h) if kind == "paper" else slice(h + 1, h + 4))
     cfg = MapConfig(steps=6, lr=0.3, objective="local", interior_objective="joint", bone=1.0)
     fast, rep_fast = map_impute(model, clips, hidden, start, cfg)
     assert calls
+    if kind == "paper":  # the forward take, gradient-free, is scored for its value through the split path too
+        n_split = calls.count(False)
+        monkeypatch.setattr(map_objective, "SPLIT_GRADIENT_FREE", False)
+        calls[:] = []
+        mid, rep_mid = map_impute(model, clips, hidden, start, cfg)
+        assert calls and n_split - calls.count(False) == len(model.flow.steps) * (cfg.steps + 1)
+        np.testing.assert_allclose(fast, mid, rtol=0, atol=5e-5)
+        np.testing.assert_allclose(rep_fast.final_objective, rep_mid.final_objective, rtol=1e-5)
     monkeypatch.setattr(map_objective, "SPLIT_CONDITIONING", False)
     calls[:] = []
     slow, rep_slow = map_impute(model, clips, hidden, start, cfg)

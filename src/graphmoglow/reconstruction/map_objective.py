@@ -11,7 +11,10 @@ entry of the batch lies in the first H frames of the crop (the last H for the re
 where it only conditions later frames, and that conditioning is held fixed (the "local"
 objective) -- is scored without autograd: its value still counts (the best iterate is chosen by
 the whole objective), its gradient is exactly zero, and its backward pass, most of an
-iteration's cost, is skipped (on the paper protocol, every hidden entry is such).  Likewise, in
+iteration's cost, is skipped (on the paper protocol, every hidden entry is such); an MG scores it
+with its constant conditioning projected once, as where a gradient is taken (round 15: without
+that value, the best iterate by the ascended terms alone, the right arm's fill was 1.6 % worse on
+validation, at half the time).  Likewise, in
 each direction the frames before the batch's first hidden frame hold no hidden entry: they are
 scored once per batch without autograd and their recurrent state is handed on to the rest at
 every iterate (the paper protocol's reversed take: half of its scored frames).  With a pool
@@ -140,6 +143,9 @@ SKIP_GRADIENT_FREE = True
 #: whether `build_objective` lets an MG project its constant conditioning once per batch and
 #: direction (`nets.recurrent.SplitConditioning`; False: the whole conditioning at every iterate)
 SPLIT_CONDITIONING = True
+#: whether a gradient-free direction, scored for its value alone, projects it once too (False:
+#: round 13's path, the whole conditioning at every iterate there; the benchmark compares the two)
+SPLIT_GRADIENT_FREE = True
 
 
 def gradient_free_directions(crop_hidden: np.ndarray, h: int, keep: Any, keep_rev: Any) -> tuple[bool, bool]:
@@ -161,11 +167,13 @@ def direction_log_prob(model: Any, seq: torch.Tensor, kept: Any, gradient_free: 
     Those frames are all observed, so their score and state are the same at every iterate:
     with a `heads` dict (one per direction and batch) they are computed once and kept there.
     Where `heads` holds ``"varying"`` (B, L, D), the entries an iterate changes, the model also
-    projects the rest of its conditioning once (`MotionFlow.encode`'s `varying`)."""
+    projects the rest of its conditioning once (`MotionFlow.encode`'s `varying`), in a
+    gradient-free direction too (whose value, not gradient, counts: it picks the best iterate)."""
     h = model.history
-    if gradient_free:
+    if gradient_free:  # its value still picks the best iterate; the conditioning may be split
         with torch.no_grad():
-            return model.log_prob(seq.detach()).sum(dim=1)
+            return model.log_prob(seq.detach(), varying=_varying(heads, model, 0) if SPLIT_GRADIENT_FREE
+                                  else None).sum(dim=1)
     if first_hidden <= h + 1:  # no frame, or one, is scored before the first hidden one: nothing to split off
         return model.log_prob(seq, history_from=_conditioning(seq, kept), varying=_varying(heads, model, 0)).sum(dim=1)
     if heads is not None and id(model) in heads:
