@@ -88,24 +88,19 @@ def main() -> None:
         methods["map"] = lambda x, h: run_map(x, h, numeric == "bf16")
         if a.both_precisions and numeric == "bf16":  # the other precision too, in the same process
             methods["map fp32"] = lambda x, h: run_map(x, h, False)
+        def switched_off(flag):  # map with one of map_objective's switches off, back on afterwards
+            def run(x, h):
+                setattr(map_objective, flag, False)
+                try:
+                    return run_map(x, h, numeric == "bf16")
+                finally:
+                    setattr(map_objective, flag, True)
+            return run
+
         if a.unsplit:
-            def unsplit(x, h):
-                map_objective.SPLIT_CONDITIONING = False
-                try:
-                    return run_map(x, h, numeric == "bf16")
-                finally:
-                    map_objective.SPLIT_CONDITIONING = True
-
-            methods["map unsplit"] = unsplit
+            methods["map unsplit"] = switched_off("SPLIT_CONDITIONING")
         if a.round13:
-            def round13(x, h):
-                map_objective.SPLIT_GRADIENT_FREE = False
-                try:
-                    return run_map(x, h, numeric == "bf16")
-                finally:
-                    map_objective.SPLIT_GRADIENT_FREE = True
-
-            methods["map round13"] = round13
+            methods["map round13"] = switched_off("SPLIT_GRADIENT_FREE")
         if a.expert:
             ckpt, _, w = a.expert.rpartition("@")
             methods["map + expert"] = lambda x, h: run_map(x, h, numeric == "bf16", expert=ckpt, expert_weight=float(w))
