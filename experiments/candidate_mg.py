@@ -21,7 +21,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from out_of_content import _per_window  # noqa: E402
@@ -29,8 +28,8 @@ from out_of_content import _per_window  # noqa: E402
 from graphmoglow.atomic import save_json  # noqa: E402
 from graphmoglow.checkpoint import load_checkpoint  # noqa: E402
 from graphmoglow.data import load_prepared  # noqa: E402
-from graphmoglow.evaluate import nll_of  # noqa: E402
 from graphmoglow.masks import protocol_mask  # noqa: E402
+from graphmoglow.metrics.errors import dataset_nll  # noqa: E402
 from graphmoglow.precision import cpu_name, resolve_precision  # noqa: E402
 from graphmoglow.reconstruction import chosen_map_config, fill_start, map_impute  # noqa: E402
 from graphmoglow.reconstruction.starts import baseline_from_carried  # noqa: E402
@@ -49,28 +48,30 @@ def main() -> int:
     data = load_prepared(a.data)
     w = data.windows("val").astype(np.float32)[:: a.every]
     bf16 = resolve_precision("auto", "cpu") == "bf16"
-    models = {}
+    result = {"command": " ".join(["python", *sys.argv]), "cpu": cpu_name(), "precision": "bf16" if bf16 else "fp32",
+              "windows": int(len(w)), "models": {}, "rows": []}
+    models = {}  # name -> (flow at the run's precision, its map settings)
     for name, path in (("shipped", a.shipped), ("candidate", a.candidate)):
         model, info = load_checkpoint(path)
         model.eval()
-        models[name] = (model, info)
-    start_filler = baseline_from_carried(models["shipped"][1]["map_start"])
-    result = {"command": " ".join(["python", *sys.argv]), "cpu": cpu_name(), "precision": "bf16" if bf16 else "fp32",
-              "windows": int(len(w)), "models": {}, "rows": []}
-    for name, (model, info) in models.items():
-        nll = nll_of(a.shipped if name == "shipped" else a.candidate, a.data, split="val", precision="fp32")
-        result["models"][name] = {"path": a.shipped if name == "shipped" else a.candidate, "step": info.get("step"),
-                                  "params": sum(p.numel() for p in model.parameters()),
+        model.set_bf16(False)  # the NLL in fp32, as `graphmoglow nll --precision fp32`
+        nll = dataset_nll(model, data.windows("val"))
+        model.set_bf16(bf16)
+        models[name] = (model, chosen_map_config(model, info, bf16=bf16 or None, workers=1))
+        if name == "shipped":
+            start_filler, history = baseline_from_carried(info["map_start"]), model.history
+        result["models"][name] = {"path": path, "step": info.get("step"), "params": sum(p.numel() for p in model.parameters()),
                                   "hidden": info["model_config"]["hidden"], "val_nll": nll["nats_per_dim"]}
         print(name, result["models"][name], flush=True)
     for kind in a.kinds.split(","):
         for joints in a.joints.split(","):
-            hidden = protocol_mask(joints, data.skeleton, len(w), w.shape[1], 10, kind, data.fps, 1)
-            row = {"kind": kind, "joints": joints}
-            for name, (model, info) in models.items():
-                cfg = chosen_map_config(model, info, bf16=bf16 or None, workers=1)
-                model.set_bf16(bf16)
-                start, precision = fill_start(start_filler, w, hidden, cfg.anchor_metric if cfg.uses_precision else None)
+            hidden = protocol_mask(joints, data.skeleton, len(w), w.shape[1], history, kind, data.fps, 1)
+            row, starts = {"kind": kind, "joints": joints}, {}
+            for name, (model, cfg) in models.items():
+                metric = cfg.anchor_metric if cfg.uses_precision else None
+                if metric not in starts:  # one start per anchor metric (the same for two MGs)
+                    starts[metric] = fill_start(start_filler, w, hidden, metric)
+                start, precision = starts[metric]
                 row["start_cm"] = float(_per_window(start, w, hidden).mean())
                 t0 = time.perf_counter()
                 filled, _ = map_impute(model, w, hidden, start, cfg, start_precision=precision)

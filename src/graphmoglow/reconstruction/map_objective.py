@@ -14,7 +14,7 @@ the whole objective), its gradient is exactly zero, and its backward pass, most 
 iteration's cost, is skipped (on the paper protocol, every hidden entry is such); an MG scores it
 with its constant conditioning projected once, as where a gradient is taken (round 15: without
 that value, the best iterate by the ascended terms alone, the right arm's fill was 1.6 % worse on
-validation, at half the time).  Likewise, in
+validation, at 0.66-0.71 of the time).  Likewise, in
 each direction the frames before the batch's first hidden frame hold no hidden entry: they are
 scored once per batch without autograd and their recurrent state is handed on to the rest at
 every iterate (the paper protocol's reversed take: half of its scored frames).  With a pool
