@@ -269,3 +269,10 @@ def test_init_starts_a_fresh_run_from_a_checkpoints_weights(data, tmp_path):
     assert _losses(tmp_path / "b")[0][2] == _losses(tmp_path / "a")[-1][2]  # its validation = a's last
     with pytest.raises(GraphMoGlowError, match="init from a different model config"):
         _run("stmg", data, tmp_path / "c", 1, init=str(tmp_path / "a" / "last.pt"))
+    with pytest.raises(GraphMoGlowError, match=r"\(hidden differ\)"):
+        _run("mg", data, tmp_path / "d", 1, init=str(tmp_path / "a" / "last.pt"), hidden=12)
+    # A dropout shapes no weight: the run starts from the same weights and keeps its own rate.
+    _run("mg", data, tmp_path / "e", 1, init=str(tmp_path / "a" / "last.pt"), lr=0.0, history_dropout=0.0)
+    got = torch.load(tmp_path / "e" / "last.pt", weights_only=True)
+    assert all(torch.equal(base[k], got["model"][k]) for k in base)
+    assert got["model_config"]["history_dropout"] == 0.0

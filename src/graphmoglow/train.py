@@ -227,10 +227,16 @@ def _resume_or_start(r: _Run, resume: bool) -> None:
         _warm_start(r)
 
 
+#: Model-config keys that shape no weight, only what training does (dropouts): a run started
+#: from a checkpoint's weights may set them anew, e.g. `--set history_dropout=0`.
+TRAINING_ONLY_KEYS = ("history_dropout", "marker_dropout")
+
+
 def _warm_start(r: _Run) -> None:
-    """A fresh run from the weights of `r.cfg.init` (same model config, ActNorm included)."""
+    """A fresh run from the weights of `r.cfg.init` (the same model config but for
+    `TRAINING_ONLY_KEYS`, ActNorm included)."""
     ckpt = read_checkpoint(r.cfg.init, map_location=r.dev)
-    diff = _diff_keys(ckpt["model_config"], r.model.config.to_dict())
+    diff = [k for k in _diff_keys(ckpt["model_config"], r.model.config.to_dict()) if k not in TRAINING_ONLY_KEYS]
     if diff:
         raise GraphMoGlowError(f"{r.cfg.init}: init from a different model config ({', '.join(diff)} differ)")
     r.model.load_state_dict(ckpt["model"])
