@@ -46,7 +46,7 @@ class TrainConfig:
             (every training and validation window time-reversed: a model of the reversed
             motion alone, for `map`'s reversed term).
         init: a checkpoint whose weights start the run ("" = a fresh initialisation); its
-            model config must be the run's.  The optimiser, schedule and steps start afresh.
+            model config must be the run's, but for the dropouts (`train.TRAINING_ONLY_KEYS`).  The optimiser, schedule and steps start afresh.
         eval_every: steps between validation passes.
         ckpt_every: steps between checkpoints (RUN/last.pt).
         log_every: steps between CSV rows.
@@ -120,8 +120,9 @@ TRAINING_PRESETS: dict[str, tuple[dict, dict]] = {
     # (sized from benchmarks/bench_train.py: batch 32, K = 8, one ST-GCN block) with
     # 40-frame training windows (twice the steps per minute, and the clips too short for 80
     # frames), a cosine schedule sized to the budget, history dropout 0.3 (0.5 / 0.7 / 0.95
-    # were worse at every step count) and time reversal on (off was better for generation,
-    # but the reverse pass of reconstruction needs it).
+    # were worse at every step count; 0, round 16: a far better NLL, but `map` fills worse when
+    # trained from scratch, docs/log/round-16.md) and time reversal on (off was better for
+    # generation, but the reverse pass of reconstruction needs it).
     "cpu": (
         {"flow_steps": 8, "hidden": 128, "gcn_features": 8, "stgcn_features": 8, "stgcn_layers": 1,
          "history_dropout": 0.3},
