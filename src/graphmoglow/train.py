@@ -227,14 +227,12 @@ def _resume_or_start(r: _Run, resume: bool) -> None:
         _warm_start(r)
 
 
-#: Model-config keys that shape no weight, only what training does (dropouts): a run started
-#: from a checkpoint's weights may set them anew, e.g. `--set history_dropout=0`.
+#: Model-config keys that shape no weight (dropouts): a run from a checkpoint's weights may set them anew.
 TRAINING_ONLY_KEYS = ("history_dropout", "marker_dropout")
 
 
 def _warm_start(r: _Run) -> None:
-    """A fresh run from the weights of `r.cfg.init` (the same model config but for
-    `TRAINING_ONLY_KEYS`, ActNorm included)."""
+    """A fresh run from the weights of `r.cfg.init` (same config but `TRAINING_ONLY_KEYS`, ActNorm included)."""
     ckpt = read_checkpoint(r.cfg.init, map_location=r.dev)
     diff = [k for k in _diff_keys(ckpt["model_config"], r.model.config.to_dict()) if k not in TRAINING_ONLY_KEYS]
     if diff:
