@@ -54,8 +54,9 @@ def main() -> int:
     data = load_prepared(a.data)
     w = data.windows("val").astype(np.float32)[:: a.every]
     bf16 = resolve_precision("auto", "cpu") == "bf16"
+    overrides = parse_map_sets(a.map_set)
     result = {"command": " ".join(["python", *sys.argv]), "cpu": cpu_name(), "precision": "bf16" if bf16 else "fp32",
-              "map_set": parse_map_sets(a.map_set),
+              "map_set": overrides,
               "windows": int(len(w)), "models": {}, "rows": []}
     models = {}  # name -> (flow at the run's precision, its map settings)
     candidates = [c.split("=", 1) if "=" in c else ("candidate", c) for c in a.candidate]
@@ -68,7 +69,7 @@ def main() -> int:
         model.set_bf16(False)  # the NLL in fp32, as `graphmoglow nll --precision fp32`
         nll = dataset_nll(model, data.windows("val"))
         model.set_bf16(bf16)
-        models[name] = (model, chosen_map_config(model, info, **parse_map_sets(a.map_set), bf16=bf16 or None, workers=1))
+        models[name] = (model, chosen_map_config(model, info, **overrides, bf16=bf16 or None, workers=1))
         if name == "shipped":
             start_filler, history = baseline_from_carried(info["map_start"]), model.history
         result["models"][name] = {"path": path, "step": info.get("step"), "params": sum(p.numel() for p in model.parameters()),

@@ -46,7 +46,8 @@ class TrainConfig:
             (every training and validation window time-reversed: a model of the reversed
             motion alone, for `map`'s reversed term).
         init: a checkpoint whose weights start the run ("" = a fresh initialisation); its
-            model config must be the run's, but for the dropouts (`train.TRAINING_ONLY_KEYS`).  The optimiser, schedule and steps start afresh.
+            model config must be the run's, but for the dropouts (`train.TRAINING_ONLY_KEYS`).
+            The optimiser, schedule and steps start afresh.
         eval_every: steps between validation passes.
         ckpt_every: steps between checkpoints (RUN/last.pt).
         log_every: steps between CSV rows.
