@@ -7,7 +7,7 @@ regenerates the results page (the notebook of how each figure came about is docs
 Each JSON file holds one section: a title and tables, each table ``{"name", "caption",
 "columns", "rows", "source": {"log", "command"}}`` with its cells as they are printed (strings
 or numbers); ``source`` names the round log's section and the command that produced it.  New
-figures (e.g. the shipped models of round 8: the ``shipped_round8`` table of models.json) are
+figures (e.g. the shipped models: the ``shipped`` table of models.json) are
 added there, never here.
 """
 
@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-SECTIONS = ("models", "round8", "table1", "table2", "gap_table_shipped", "gap_table", "targets")
+SECTIONS = ("models", "round17", "round8", "table1", "table2", "gap_table_shipped", "gap_table", "targets")
 
 HEAD = """# Results
 
