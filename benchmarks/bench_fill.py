@@ -9,7 +9,8 @@ fills both in this process, on the same inputs, with the threads torch has (set 
 compare them as ratios.  ``map`` runs with its checkpoint's chosen settings from the start the
 checkpoint carries (`--map-workers` side by side), at the precision `reconstruct` would choose
 (``--precision auto``: bf16 where the CPU runs it natively, else fp32); ``--map none`` leaves it
-out (minutes); ``--unsplit`` also times it with the MG's whole conditioning recomputed at every
+out (minutes); ``--unmirrored`` also times it without its mirror average (`MapConfig.mirror`,
+round 17's default); ``--unsplit`` also times it with the MG's whole conditioning recomputed at every
 iterate (`nets.recurrent.SplitConditioning` off: round 12's path); ``--round13`` with it off only in
 a direction scored for its value alone (round 13's path).  ``--gapflow`` adds a GapFlow
 checkpoint (none by default: none is shipped).
@@ -53,6 +54,8 @@ def main() -> None:
     p.add_argument("--round13", action="store_true",
                    help="also time map with a gradient-free direction's whole conditioning at every iterate "
                         "(map_objective.SPLIT_GRADIENT_FREE off: round 13's path)")
+    p.add_argument("--unmirrored", action="store_true",
+                   help="also time map without its mirror average (--map-set mirror=false: round 17's default)")
     p.add_argument("--both-precisions", action="store_true",
                    help="where bf16 is chosen, time map in fp32 too (which precision suits map on this CPU)")
     a = p.parse_args()
@@ -101,6 +104,8 @@ def main() -> None:
             methods["map unsplit"] = switched_off("SPLIT_CONDITIONING")
         if a.round13:
             methods["map round13"] = switched_off("SPLIT_GRADIENT_FREE")
+        if a.unmirrored:
+            methods["map unmirrored"] = lambda x, h: run_map(x, h, numeric == "bf16", mirror=False)
         if a.expert:
             ckpt, _, w = a.expert.rpartition("@")
             methods["map + expert"] = lambda x, h: run_map(x, h, numeric == "bf16", expert=ckpt, expert_weight=float(w))

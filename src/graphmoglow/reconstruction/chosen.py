@@ -24,6 +24,12 @@ MAP_SETTINGS: dict[str, dict] = {
              "bone": 10.0, "min_gap": 0, "tol": 0.0},
 }
 
+#: Which takes `map` fills together with their mirror image, the two fills averaged (`MapConfig.mirror`),
+#: for every model whose chosen settings do not say.
+# experiments/fill_ensemble.py, Bandai val, 2026-12-24 (round 18): the shipped MG's paper protocol (gaps at a
+# take's edge) 4.9-7.5 % better in all four cells; 1-s gaps inside the take 0.9-3.2 % (under the 3 % bar): "edges"
+MAP_MIRROR = "edges"
+
 #: Baseline parameters (one setting for every gap).
 BASELINE_PARAMS: dict[str, dict] = {
     # experiments/choose_baselines.py, Bandai val, 2026-12-14 (round 2)

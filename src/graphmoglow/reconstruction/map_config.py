@@ -13,11 +13,12 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..errors import GraphMoGlowError
-from .chosen import chosen_settings
+from .chosen import MAP_MIRROR, chosen_settings
 
 DIRECTIONS = ("forward", "both")
 OBJECTIVES = ("joint", "local")
 ANCHOR_METRICS = ("euclidean", "gaussian", "joint")
+MIRRORS = ("off", "edges", "all")
 #: `MapConfig` fields that say how to run, not what was chosen (never in a checkpoint's map_settings)
 RUN_FIELDS = ("bf16", "progress", "batch_size")
 
@@ -74,6 +75,11 @@ class MapConfig:
             `expert_weight` x the expert's; "" = none.  Like `guard`, read by the job
             (`density.density_for`), not by `map_impute`.
         expert_weight: see `expert`, in (0, 1).
+        mirror: which takes (each far-apart gap cluster a take of its own) are filled together
+            with their lateral mirror image, the two fills averaged (`mirror.mirror_average`;
+            twice their work): "off", "edges" (a cluster with a hidden run at the take's first
+            or last frame, where only one side pins the fill) or "all".  `chosen_map_config`
+            sets it to `chosen.MAP_MIRROR` where the chosen settings do not name it.
     """
 
     steps: int = 60
@@ -97,6 +103,7 @@ class MapConfig:
     reverse_model: str = ""
     expert: str = ""
     expert_weight: float = 0.5
+    mirror: str = "off"
 
     @property
     def uses_precision(self) -> bool:
@@ -122,6 +129,8 @@ class MapConfig:
             raise GraphMoGlowError("map min_gap must be >= 0 frames")
         if not 0 < self.expert_weight < 1:
             raise GraphMoGlowError(f"map expert_weight is in (0, 1), got {self.expert_weight}")
+        if self.mirror not in MIRRORS:
+            raise GraphMoGlowError(f"map mirror must be one of {', '.join(MIRRORS)}, got {self.mirror!r}")
         if self.guard is not None and not 0 <= self.guard < 1:
             raise GraphMoGlowError(f"map guard is a quantile in [0, 1), got {self.guard}")
 
@@ -150,6 +159,7 @@ def chosen_map_config(model_or_kind: Any, info: Mapping[str, Any] | None = None,
     settings = chosen_settings(model_or_kind, info)
     if (info or {}).get("map_settings") is not None:
         check_map_settings(settings, f"{info.get('path', 'checkpoint')}: checkpoint's map_settings")
+    settings.setdefault("mirror", MAP_MIRROR)
     return MapConfig(**{**settings, **{k: v for k, v in overrides.items() if v is not None}})
 
 

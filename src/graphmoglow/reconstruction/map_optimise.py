@@ -61,6 +61,7 @@ from ..errors import GraphMoGlowError
 from ..features import n_joints_of, split
 from .map_config import MapConfig, MapReport
 from .map_objective import Objective, bone_pairs, build_objective, crops, short_runs
+from .mirror import mirror_average, mirrored_takes
 from .side_processes import SideProcesses, forks_here
 
 
@@ -118,6 +119,9 @@ def map_impute(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndar
     rows, own = gap_clusters(hidden, 2 * h + SEPARATE_FRAMES)
     if len(rows) > n:  # far-apart gaps of a take: each optimised as its own crop, side by side
         return _by_cluster(model, clips, hidden, start, cfg, record, start_precision, rows, own, out, report)
+    which = mirrored_takes(hidden, cfg.mirror) if cfg.steps > 0 else np.zeros(n, bool)
+    if which.any():  # these takes and their mirror images, the two fills averaged
+        return mirror_average(map_impute, model, clips, hidden, start, cfg, which, record, start_precision)
     starts, length = crops(hidden, h)
     bones = bone_pairs(model.skeleton.parents)
     slices = batch_slices(n, cfg.batch_size, 1 if (side_by_side := directions_side_by_side(cfg, n)) else cfg.workers)
