@@ -105,7 +105,7 @@ def main() -> None:
         if a.round13:
             methods["map round13"] = switched_off("SPLIT_GRADIENT_FREE")
         if a.unmirrored:
-            methods["map unmirrored"] = lambda x, h: run_map(x, h, numeric == "bf16", mirror=False)
+            methods["map unmirrored"] = lambda x, h: run_map(x, h, numeric == "bf16", mirror="off")
         if a.expert:
             ckpt, _, w = a.expert.rpartition("@")
             methods["map + expert"] = lambda x, h: run_map(x, h, numeric == "bf16", expert=ckpt, expert_weight=float(w))
