@@ -105,14 +105,8 @@ def map_impute(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndar
         _check_precision(cfg.anchor_metric, start_precision, hidden)
     else:
         start_precision = None
-    out = clips.copy()
     report = MapReport(np.zeros(n), np.zeros(n))
-    kept = short_runs(hidden, cfg.min_gap)
-    if kept.any():  # short gaps keep their start: written now, then seen as observed
-        _merge(out, slice(None), kept, split(start)[0], m)
-        if cfg.anchor_metric == "joint" and start_precision is not None:  # the rest given the kept
-            start_precision = start_precision.restrict(hidden, hidden & ~kept)
-        clips, hidden = out.copy(), hidden & ~kept
+    out, clips, hidden, start_precision = _keep_short_gaps(clips, hidden, start, start_precision, cfg, m)
     if not hidden.any():
         report.snapshots = {k: out.copy() for k in record}
         return out, report
@@ -148,6 +142,19 @@ def map_impute(model: Any, clips: np.ndarray, hidden: np.ndarray, start: np.ndar
         report.iterations.append(iters)
         report.traces.append(trace)
     return out, report
+
+
+def _keep_short_gaps(clips, hidden, start, start_precision, cfg, m):
+    """The result so far, and what is left to fill: interior gaps shorter than `cfg.min_gap` keep
+    their start, written into the result now and then seen as observed."""
+    out = clips.copy()
+    kept = short_runs(hidden, cfg.min_gap)
+    if kept.any():
+        _merge(out, slice(None), kept, split(start)[0], m)
+        if cfg.anchor_metric == "joint" and start_precision is not None:  # the rest given the kept
+            start_precision = start_precision.restrict(hidden, hidden & ~kept)
+        clips, hidden = out.copy(), hidden & ~kept
+    return out, clips, hidden, start_precision
 
 
 def batch_slices(n: int, batch_size: int, workers: int = 1) -> list[slice]:
