@@ -55,7 +55,7 @@ def main() -> None:
                    help="also time map with a gradient-free direction's whole conditioning at every iterate "
                         "(map_objective.SPLIT_GRADIENT_FREE off: round 13's path)")
     p.add_argument("--unmirrored", action="store_true",
-                   help="also time map without its mirror average (--map-set mirror=false: round 17's default)")
+                   help="also time map without its mirror average (--map-set mirror=off: round 17's default)")
     p.add_argument("--both-precisions", action="store_true",
                    help="where bf16 is chosen, time map in fp32 too (which precision suits map on this CPU)")
     a = p.parse_args()

@@ -197,11 +197,9 @@ def _by_cluster(model, clips, hidden, start, cfg, record, start_precision, rows,
     other = np.repeat(hidden[rows] & ~own, 3, axis=-1)
     sub = clips[rows].copy()
     sub[..., : 3 * m] = np.where(other, start[rows][..., : 3 * m], sub[..., : 3 * m])
-    prec = start_precision
+    prec = None if start_precision is None else start_precision.takes(rows)
     if prec is not None and cfg.anchor_metric == "joint":  # each cluster's block: its precision given the rest
-        prec = type(prec)([prec.matrices[i] for i in rows]).restrict(hidden[rows], own)
-    elif prec is not None:
-        prec = type(prec)(prec.group[rows], prec.blocks)
+        prec = prec.restrict(hidden[rows], own)
     filled, rep = map_impute(model, sub, own, start[rows], cfg, record, prec)
     snaps = {k: clips.copy() for k in rep.snapshots}
     for r, i in enumerate(rows):

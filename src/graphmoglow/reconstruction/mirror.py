@@ -96,8 +96,8 @@ def mirror_average(impute: Any, model: Any, clips: np.ndarray, hidden: np.ndarra
     both = np.concatenate([clips, mirror(clips[rows], skeleton)])
     both_hidden = np.concatenate([hidden, hidden[rows][..., perm]])
     both_start = np.concatenate([start, mirror(start[rows], skeleton)])
-    both_precision = _stack_precision(start_precision, mirror_precision(_take_rows(start_precision, rows),
-                                                                         hidden[rows], perm))
+    own = None if start_precision is None else start_precision.takes(rows)
+    both_precision = _stack_precision(start_precision, mirror_precision(own, hidden[rows], perm))
     filled, report = impute(model, both, both_hidden, both_start, replace(cfg, mirror="off"), record,
                             both_precision)
 
@@ -116,9 +116,3 @@ def mirror_average(impute: Any, model: Any, clips: np.ndarray, hidden: np.ndarra
                        {k: average(v) for k, v in report.snapshots.items()}, report.bf16)
     return average(filled), merged
 
-
-def _take_rows(precision: Any, rows: np.ndarray) -> Any:
-    """The precision of the takes `rows` only (a `FramePrecision` keeps every block)."""
-    if precision is None or isinstance(precision, FramePrecision):
-        return None if precision is None else FramePrecision(precision.group[rows], precision.blocks)
-    return TakePrecision([precision.matrices[i] for i in rows])

@@ -26,6 +26,10 @@ class FramePrecision:
     group: np.ndarray
     blocks: np.ndarray
 
+    def takes(self, rows: np.ndarray) -> "FramePrecision":
+        """The precision of the takes `rows` (an index array; every block is kept)."""
+        return FramePrecision(self.group[rows], self.blocks)
+
 
 @dataclass
 class GaussianField:
@@ -85,6 +89,10 @@ class TakePrecision:
     """
 
     matrices: list
+
+    def takes(self, rows: np.ndarray) -> "TakePrecision":
+        """The precision of the takes `rows` (an index array)."""
+        return TakePrecision([self.matrices[i] for i in rows])
 
     def restrict(self, mask: np.ndarray, keep: np.ndarray) -> "TakePrecision":
         """The precision of the entries of `keep` given the others of `mask` (both (N, T, M)),
