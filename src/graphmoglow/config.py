@@ -122,7 +122,8 @@ TRAINING_PRESETS: dict[str, tuple[dict, dict]] = {
     # 40-frame training windows (twice the steps per minute, and the clips too short for 80
     # frames), a cosine schedule sized to the budget, history dropout 0.3 (0.5 / 0.7 / 0.95
     # were worse at every step count; 0, round 16: a far better NLL, but `map` fills worse when
-    # trained from scratch, docs/log/round-16.md) and time reversal on (off was better for
+    # trained from scratch, docs/log/round-16.md; 0.6 / 0.9 before a fine-tune at 0, round 19:
+    # the right arm's fill no better, docs/log/round-19.md) and time reversal on (off was better for
     # generation, but the reverse pass of reconstruction needs it).
     "cpu": (
         {"flow_steps": 8, "hidden": 128, "gcn_features": 8, "stgcn_features": 8, "stgcn_layers": 1,
