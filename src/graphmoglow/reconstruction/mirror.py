@@ -44,20 +44,19 @@ def mirror_precision(precision: Any, hidden: np.ndarray, perm: list[int] | np.nd
     mirrored coordinates.  A `TakePrecision` or a `FramePrecision`; None stays None."""
     if precision is None:
         return None
-    perm = np.asarray(perm)
+    index, sign = _coordinate_map(hidden.shape[-1], perm)
     if isinstance(precision, FramePrecision):
-        index, sign = _coordinate_map(hidden.shape[-1], perm)
         blocks = sign[:, None] * precision.blocks[:, index][:, :, index] * sign[None, :]
         return FramePrecision(precision.group.copy(), blocks)
     out = []
     for q, take in zip(precision.matrices, hidden):
-        entries = np.repeat(take[..., None], 3, axis=-1)  # (T, M, 3), the order of q's rows
+        frames = np.arange(len(take))[:, None] * len(index)
+        index_t, sign_t = (index + frames).reshape(-1), np.tile(sign, len(take))  # over the take's coordinates
+        entries = np.repeat(take, 3, axis=-1).reshape(-1)  # hidden coordinates, in the order of q's rows
         order = np.full(entries.shape, -1)
         order[entries] = np.arange(int(entries.sum()))
-        sign = np.ones(entries.shape)
-        sign[..., 0] = -1.0
-        mirrored = entries[:, perm]
-        pick, d = order[:, perm][mirrored], sp.diags(sign[:, perm][mirrored])
+        mirrored = entries[index_t]
+        pick, d = order[index_t][mirrored], sp.diags(sign_t[mirrored])
         out.append((d @ q[pick][:, pick] @ d).tocsr())
     return TakePrecision(out)
 
