@@ -4,7 +4,7 @@ masks (`masks.training_mask`), in one process on the same inputs.
 
     python benchmarks/bench_joint_gaussian.py --data prepared/bandai --windows 32
 
-The start's arrays come from a fit on the training split (`reconstruction.MAP_START`).  Printed:
+The start's arrays come from a fit on the training split (`reconstruction.JOINT_START`).  Printed:
 seconds of each (the dense field's one-off build apart), their largest difference; last line JSON.
 """
 
@@ -19,7 +19,7 @@ import numpy as np
 from graphmoglow.data import load_prepared
 from graphmoglow.masks import training_mask
 from graphmoglow.precision import cpu_name
-from graphmoglow.reconstruction import MAP_START, fit_baseline, parse_start
+from graphmoglow.reconstruction import JOINT_START, fit_baseline, parse_start
 
 
 def main() -> None:
@@ -28,7 +28,7 @@ def main() -> None:
     p.add_argument("--windows", type=int, default=32)
     a = p.parse_args()
     data = load_prepared(a.data)
-    name, kw = parse_start(MAP_START)
+    name, kw = parse_start(JOINT_START)
     filler = fit_baseline(name, data.clips("train"), kw)
     w = data.windows("val")[: a.windows]
     rng = np.random.default_rng(0)

@@ -57,7 +57,7 @@ def main() -> None:
     n, t_len, _ = clips.shape
     name, kwargs = parse_start(MAP_START)
     t0 = time.perf_counter()
-    filler = fit_baseline(name, data.clips("train"), kwargs)
+    filler = fit_baseline(name, data.clips("train"), kwargs, names=data.clip_names("train"))
     fit_s = time.perf_counter() - t0
     default = chosen_map_config(model, info)
     bf16 = resolve_precision(args.precision, "cpu") == "bf16"

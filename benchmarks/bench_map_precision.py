@@ -40,7 +40,7 @@ def main() -> None:
     data = load_prepared(a.data)
     windows = data.windows("test").astype(np.float32)
     name, kw = parse_start(MAP_START)
-    filler = fit_baseline(name, data.clips("train"), kw)
+    filler = fit_baseline(name, data.clips("train"), kw, names=data.clip_names("train"))
     map_optimise.BF16_MIN_BATCH = 0  # measure bf16 at every size
     warm = protocol_mask("right_arm", data.skeleton, 2, windows.shape[1], model.history, "gap1", data.fps, 2)
     for bf16 in (True, False):  # the first calls of a process pay one-off costs: not timed

@@ -41,7 +41,7 @@ def main() -> None:
     n, t_len, _ = clips.shape
     hidden = protocol_mask("right_arm", data.skeleton, n, t_len, model.history, a.kind, data.fps, 2)
     name, kw = parse_start(MAP_START)
-    start, precision = fill_start(fit_baseline(name, data.clips("train"), kw), clips, hidden, "joint")
+    start, precision = fill_start(fit_baseline(name, data.clips("train"), kw, names=data.clip_names("train")), clips, hidden, "joint")
     rows = []
     for bf16 in (True, False):
         outs, per = {}, {}

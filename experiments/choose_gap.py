@@ -28,7 +28,8 @@ from graphmoglow.atomic import save_json  # noqa: E402
 from graphmoglow.data import load_prepared  # noqa: E402
 from graphmoglow.gapflow_io import load_gapflow  # noqa: E402
 from graphmoglow.masks import protocol_mask  # noqa: E402
-from graphmoglow.reconstruction import MAP_START, fit_baseline, parse_start  # noqa: E402
+from graphmoglow.reconstruction.chosen import JOINT_START  # noqa: E402
+from graphmoglow.reconstruction import fit_baseline, parse_start  # noqa: E402
 from graphmoglow.reconstruction.bone_fit import fit_bones  # noqa: E402
 from graphmoglow.reconstruction.gapfill import gap_fill  # noqa: E402
 
@@ -66,7 +67,7 @@ def main() -> int:
             key = f"{kind}|{joints}"
             if any(v[5] > 0 for v in chosen) and key not in cache:
                 if jg is None:
-                    name, kw = parse_start(MAP_START)
+                    name, kw = parse_start(JOINT_START)
                     jg = fit_baseline(name, data.clips("train"), kw)
                 cache[key] = jg.fill(truth, hidden)
                 if a.jg_cache:

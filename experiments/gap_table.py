@@ -1,9 +1,10 @@
 """Issue 10's one table: every gap-filling method x model x setting, on one split.
 
 Methods: linear / cubic interpolation, PCA, the per-frame and the spatio-temporal conditional
-Gaussian, its joint (whole-take) form, time-delay PCA (all fitted on train), and per model `fill`
+Gaussian, its joint (whole-take) form, time-delay PCA, the mixture of joint Gaussians over the
+training styles (``style_gaussian``; all fitted on train), and per model `fill`
 (8 candidates, mean) and `map` (`reconstruction.chosen_map_config` per model, from
-`reconstruction.chosen.MAP_START`, the joint Gaussian; where a
+`reconstruction.chosen.MAP_START`; where a
 model's default is 0 steps, `map` returns its start and is not rerun; where the checkpoint
 carries an out-of-content guard, `map` is guarded as ``reconstruct``'s default is, and the row
 says how many windows it set back).  Settings: the paper's protocol
@@ -50,10 +51,11 @@ from graphmoglow.reconstruction import (MAP_START, chosen_map_config, fill_start
 
 JOINTS = ("right_arm", "left_leg", "right_arm+left_leg", "random4")
 KINDS = ("paper", "gap0.25", "gap0.5", "gap1", "gap2", "random:0.02:10")
-BASELINE_METHODS = ("linear", "cubic", "pca", "gaussian", "st_gaussian", "joint_gaussian", "td_pca")
+BASELINE_METHODS = ("linear", "cubic", "pca", "gaussian", "st_gaussian", "joint_gaussian", "td_pca", "style_gaussian")
 #: every non-learned fill a row's best classical baseline is taken from (the capture-software
-#: fills come from experiments/practice_fills_table.py runs merged with ``--show``)
-CLASSICAL = BASELINE_METHODS + ("quintic", "pattern", "rigid")
+#: fills come from experiments/practice_fills_table.py runs merged with ``--show``); not
+#: ``style_gaussian``, the project's own mixture of Gaussians over the training styles (round 20)
+CLASSICAL = tuple(b for b in BASELINE_METHODS if b != "style_gaussian") + ("quintic", "pattern", "rigid")
 
 
 def score(filled: np.ndarray, truth: np.ndarray, hidden: np.ndarray, skel, fps: float) -> dict:
@@ -181,9 +183,12 @@ def main() -> int:
     ap.add_argument("--out")
     ap.add_argument("--section", nargs=3, metavar=("TITLE", "LOG", "COMMAND"),
                     help="with --show: also write the merged table to --out as a results-page section")
+    ap.add_argument("--merged", metavar="JSON", help="with --show: also write the merged runs (one run's form)")
     a = ap.parse_args()
     if a.show:
         meta = merge([json.loads(Path(p).read_text()) for p in a.show])
+        if a.merged:
+            save_json(Path(a.merged), meta)
         if a.section:  # the results page's section (experiments/results_page.py)
             title, log, command = a.section
             parts, walls = tables(meta)
@@ -210,10 +215,11 @@ def main() -> int:
     densities = {name: density_for(model, chosen_map_config(model, info, **density_sets(name, a.reverse, a.expert, a.map_set)))
                  for name, (model, info) in models.items()}  # loaded once, not per setting
     methods = a.methods.split(",")
-    train = data.clips("train")
+    train, names = data.clips("train"), data.clip_names("train")
     start_name, start_kwargs = parse_start(MAP_START)  # the start map's settings were chosen from
-    fitted = {b: fit_baseline(b, train) for b in BASELINE_METHODS if b in methods and b != "td_pca"}
-    start_filler = fit_baseline(start_name, train, start_kwargs)
+    fitted = {b: fit_baseline(b, train, names=names) for b in BASELINE_METHODS if b in methods and b != "td_pca"}
+    same = start_name in fitted and not start_kwargs  # the start is a column already: fitted once
+    start_filler = fitted[start_name] if same else fit_baseline(start_name, train, start_kwargs, names=names)
     rows: list[dict] = []
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)

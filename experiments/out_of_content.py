@@ -135,9 +135,10 @@ def load_study(data_dir: str, exclude: str, checkpoint: str):
 
 
 def fitted_without(data, exclude: str):
-    """`map`'s start, the joint Gaussian, fitted on the training clips a run without `exclude` keeps."""
+    """`map`'s start fitted on the training clips a run without `exclude` keeps (and their names)."""
     name, kw = parse_start(MAP_START)
-    return fit_baseline(name, kept_clip_arrays(data, "train", exclude), kw)
+    names = [n for n, k in zip(data.clip_names("train"), data.kept_clips("train", exclude)) if k]
+    return fit_baseline(name, kept_clip_arrays(data, "train", exclude), kw, names=names)
 
 
 def _per_window(filled: np.ndarray, truth: np.ndarray, hidden: np.ndarray) -> np.ndarray:

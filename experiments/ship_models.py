@@ -8,10 +8,12 @@ compact float32 form), the training split's bone lengths (for takes of other ske
 reference of `map`'s out-of-content guard (`reconstruction.guard.validation_reference` on the
 validation split).  Then the exact NLL on the validation and test splits.  Last line: JSON.
 ``--guard-only`` re-exports the shipped files onto themselves with a fresh guard reference
-(nothing else changes; no NLL).
+(nothing else changes; no NLL); ``--start-only`` with the start refitted (or read from
+--start-cache) and then a fresh guard reference (the weights unchanged; no NLL).
 
     python experiments/ship_models.py --data prepared/bandai mg=out/long/mg stmg=out/long/stmg
     python experiments/ship_models.py --data prepared/bandai --guard-only mg stmg
+    python experiments/ship_models.py --data prepared/bandai --start-only mg
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ def main() -> None:
     ap.add_argument("--models", default="models", help="where the shipped files go")
     ap.add_argument("--start-cache", help="npz of the fitted start: read if it exists, else written (refits take minutes)")
     ap.add_argument("--guard-only", action="store_true", help="only refresh the shipped files' guard reference")
+    ap.add_argument("--start-only", action="store_true", help="only refit the shipped files' start (and guard)")
     a = ap.parse_args()
     data = load_prepared(a.data)
     if a.guard_only:
@@ -56,13 +59,21 @@ def main() -> None:
         with np.load(a.start_cache) as z:
             arrays = {k: z[k] for k in z.files}
     else:
-        arrays = fit_baseline(name, train, params).to_arrays(compact=True)
+        arrays = fit_baseline(name, train, params, names=data.clip_names("train")).to_arrays(compact=True)
         if a.start_cache:
             np.savez(a.start_cache, **arrays)
     start = {"name": name, "arrays": arrays}
     fit_s = time.perf_counter() - t0
     bones = reference_lengths(train, data.skeleton).tolist()
     out = {"data": a.data, "start": MAP_START, "start_fit_s": round(fit_s, 1), "cpu": cpu_name(), "models": {}}
+    if a.start_only:
+        for kind in a.runs:
+            dst = Path(a.models) / f"{kind}-bandai2.pt"
+            export_weights(dst, dst, torch.bfloat16, map_start=start)
+            out["models"][kind] = {"ood_guard": _refresh_guard(dst, data), "mb": round(dst.stat().st_size / 2**20, 2)}
+            print(kind, json.dumps(out["models"][kind]), flush=True)
+        print(json.dumps(out))
+        return
     for item in a.runs:
         kind, run = item.split("=", 1)
         check_map_settings(MAP_SETTINGS[kind])

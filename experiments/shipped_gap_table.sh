@@ -1,21 +1,28 @@
 #!/bin/bash
 # Issue 22's test table in one command: the shipped MG's default fill (`map` with its chosen settings,
-# from the joint Gaussian, guarded as `reconstruct`'s default is) and its `fill`, against every
-# classical baseline and the capture-software fills (run here too, on the same 58 test windows, every
-# 3rd, and seed-2 masks), in all 24 settings; then the results page's section.
-#   experiments/shipped_gap_table.sh        (DATA=prepared/bandai, OUT=out/shipped_gap; ~35 min on 2 cores in round 14; round 18, with the mirror average, about 2 h of one-thread processes)
+# from its style-mixture start, guarded as `reconstruct`'s default is) and its `fill`, against every
+# classical baseline, the style mixture itself and the capture-software fills (run here too, on the
+# same 58 test windows, every 3rd, and seed-2 masks), in all 24 settings; then the results page's section.
+# Two one-thread processes side by side (the settings split between them), then the merge.
+#   experiments/shipped_gap_table.sh        (DATA=prepared/bandai, OUT=out/shipped_gap; round 20: about 65 min on 2 cores)
 set -eu
 DATA=${DATA:-prepared/bandai}; OUT=${OUT:-out/shipped_gap}
 PY=${PY:-.venv/bin/python}
 mkdir -p "$OUT"
-$PY experiments/gap_table.py --data "$DATA" --split test --every 3 --seed 2 --checkpoint mg=mg-bandai2 \
-    --map-set mg=workers=2 --methods linear,cubic,pca,gaussian,st_gaussian,joint_gaussian,td_pca,fill,map \
-    --out "$OUT/test.json" > "$OUT/test.log" 2>&1
-$PY experiments/practice_fills_table.py --data "$DATA" --split test --every 3 --seed 2 \
+METHODS=linear,cubic,pca,gaussian,st_gaussian,joint_gaussian,td_pca,style_gaussian,fill,map
+run_part() {  # $1: part name, $2: the kinds it runs
+    OMP_NUM_THREADS=1 $PY experiments/gap_table.py --data "$DATA" --split test --every 3 --seed 2 \
+        --checkpoint mg=mg-bandai2 --map-set mg=workers=1 --methods "$METHODS" --kinds "$2" \
+        --out "$OUT/test_$1.json" > "$OUT/test_$1.log" 2>&1
+}
+run_part a "paper,gap0.25,gap0.5,random:0.02:10" &
+run_part b "gap1,gap2" &
+wait
+OMP_NUM_THREADS=2 $PY experiments/practice_fills_table.py --data "$DATA" --split test --every 3 --seed 2 \
     --methods quintic,pattern,rigid --out "$OUT/practice.json" > "$OUT/practice.log" 2>&1
-cp "$OUT/test.json" docs/results/gap_table_shipped_test.json
+$PY experiments/gap_table.py --show "$OUT/test_a.json" "$OUT/test_b.json" --merged docs/results/gap_table_shipped_test.json > /dev/null
 cp "$OUT/practice.json" docs/results/practice_fills_shipped_test.json
 $PY experiments/gap_table.py --show docs/results/gap_table_shipped_test.json docs/results/practice_fills_shipped_test.json \
     --section "Gap filling with the shipped MG: every method x setting (test split, 58 windows, seed-2 masks)" \
-    "docs/log/round-18.md, \"The test table\"" "experiments/shipped_gap_table.sh" \
+    "docs/log/round-20.md, \"The test table\"" "experiments/shipped_gap_table.sh" \
     --out docs/results/gap_table_shipped.json

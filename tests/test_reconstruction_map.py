@@ -147,8 +147,8 @@ def test_every_chosen_value_has_one_provenance_line():
     import graphmoglow.reconstruction.chosen as chosen
 
     lines = Path(chosen.__file__).read_text().splitlines()
-    values = [i for i, ln in enumerate(lines) if re.match(r'\s*("(mg|smg|stmg|st_gaussian|joint_gaussian)":|MAP_START =)', ln)]
-    assert len(values) == 6
+    values = [i for i, ln in enumerate(lines) if re.match(r'\s*("(mg|smg|stmg|st_gaussian|joint_gaussian|style_gaussian)":|MAP_START =|JOINT_START =)', ln)]
+    assert len(values) == 8
     for i in values:
         assert re.match(r"\s*# experiments/\w+\.py, Bandai val, 2026-12-\d\d", lines[i - 1]), lines[i - 1]
 

@@ -152,6 +152,8 @@ class _Baselines:
         from .reconstruction.starts import parse_start
 
         self.train, self.val = data.windows("train"), data.windows("val")
+        split = data.split("train")  # each training window's clip name (``style_gaussian`` groups by them)
+        self.train_names = [str(split["clip_names"][c]) for c in split["window_clip"]]
         self.truth, self.h, self.seed, self.skel = truth, h, seed, data.skeleton
         self.start_name = parse_start(MAP_START)[0]  # map's start: the baseline its settings were chosen from
         self.start_metric = start_metric
@@ -169,7 +171,7 @@ class _Baselines:
             vmask = protocol_mask(spec, self.skel, len(self.val), self.val.shape[1], self.h, seed=self.seed + 1)
             filler = fit_baseline(b, self.train, {}, self.val, vmask)
         else:
-            filler = fit_baseline(b, self.train, None if b == "joint_gaussian" else {})
+            filler = fit_baseline(b, self.train, None if b == "joint_gaussian" else {}, names=self.train_names)
         if b != self.start_name:
             return filler.fill(self.truth.copy(), mask)
         self.fills[b, spec], self.precisions[spec] = fill_start(filler, self.truth.copy(), mask, self.start_metric)

@@ -38,10 +38,10 @@ from .gapflow import GapFlowConfig, build_gapflow
 from .gapflow_io import load_gapflow_run, save_gapflow
 from .masks import protocol_mask, training_mask
 from .precision import add_precision_arguments, cpu_name, resolve_precision
-from .reconstruction.chosen import MAP_START
+from .reconstruction.chosen import JOINT_START
 
 #: a GapFlow's base name -> the baseline fitted for it (`starts.parse_start` syntax)
-BASES = {"joint_gaussian": MAP_START}
+BASES = {"joint_gaussian": JOINT_START}
 
 #: the validation settings a run is scored and selected on: (joints, mask kind)
 EVAL_SETTINGS = tuple((j, k) for k in ("paper", "gap1") for j in ("right_arm", "left_leg", "right_arm+left_leg", "random4"))

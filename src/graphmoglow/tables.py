@@ -234,7 +234,7 @@ def _bones_table(grid: GridResults, candidates: int) -> list[str]:
         "agrees best with the observed markers (`best`) or their mean (`mean`). Hidden-marker error = mean per-joint position error of the hidden",
         "joints against the ground truth (root-local frame). RMSE is against the ground-truth skeleton's",
         "bone lengths; sigma = standard deviation over time. `map` = the take's likelihood maximised",
-        "over the hidden markers from the fill of `reconstruction.chosen.MAP_START` (the joint Gaussian; '-' where the",
+        "over the hidden markers from the fill of `reconstruction.chosen.MAP_START` (the style mixture of joint Gaussians; '-' where the",
         "model kind's chosen setting is the start itself).",
         "",
         "| Miss | Model | gen RMSE | gen sigma | rec RMSE (paper) | rec sigma (paper) | hidden err (paper) | "

@@ -59,7 +59,7 @@ _HOMES = {
     "MapConfig": "map_config", "MapReport": "map_config", "chosen_map_config": "map_config",
     "DIRECTIONS": "map_config", "OBJECTIVES": "map_config", "ANCHOR_METRICS": "map_config",
     "map_impute": "map_optimise",
-    "chosen_settings": "chosen", "MAP_SETTINGS": "chosen", "MAP_START": "chosen", "BASELINE_PARAMS": "chosen",
+    "chosen_settings": "chosen", "MAP_SETTINGS": "chosen", "MAP_START": "chosen", "JOINT_START": "chosen", "BASELINE_PARAMS": "chosen",
     "fit_baseline": "starts", "baseline_start": "starts", "fill_start": "starts", "parse_start": "starts",
     "baseline_from_arrays": "starts",
     "BASELINES": "baselines", "make_filler": "baselines", "FramePrecision": "baselines", "TakePrecision": "baselines",

@@ -36,11 +36,22 @@ BASELINE_PARAMS: dict[str, dict] = {
     "st_gaussian": {"half_width": 8, "ridge_cm2": 1e-4},
     # experiments/choose_joint_gaussian.py, Bandai val, 2026-12-15 (round 6)
     "joint_gaussian": {"half_width": 12, "ridge_cm2": 1e-4},
+    # the joint Gaussian's window and ridge per style; margin and floor: in content no window falls back, of the
+    # training clips of a left-out style or content 92-100 % do
+    # experiments/style_margin.py, Bandai val, 2026-12-24 (round 20; and left-out elderly / run / youthful clips)
+    "style_gaussian": {"half_width": 12, "ridge_cm2": 1e-4, "margin": 0.1, "floor": 1.2},
 }
 
-#: `map`'s start, the baseline its settings were chosen from (`starts.parse_start` syntax).
+#: The joint Gaussian with its chosen window and ridge (`starts.parse_start` syntax): the start
+#: `map`'s settings were chosen from, and a GapFlow's base.
 # experiments/choose_map.py, Bandai val, 2026-12-15 (round 6): the joint Gaussian with its chosen window and ridge
-MAP_START = "joint_gaussian:half_width=12,ridge_cm2=1e-4"
+JOINT_START = "joint_gaussian:half_width=12,ridge_cm2=1e-4"
+
+#: `map`'s start: the style mixture of joint Gaussians, which falls back to `JOINT_START`'s fill
+#: for a take like no training style; `map`'s settings are kept from that start.
+# map from it is 0.63-0.71 x the joint Gaussian on the right arm, against 0.76-0.84 from the joint Gaussian
+# experiments/style_start.py, Bandai val, 2026-12-24 (round 20)
+MAP_START = "style_gaussian"
 
 #: `map`'s out-of-content guard (`guard.py`): a take whose typicality lies below this quantile of
 #: the checkpoint's validation reference keeps its start; 0 = off.

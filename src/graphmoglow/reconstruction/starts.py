@@ -11,7 +11,7 @@ so it can travel inside a checkpoint instead of being refitted from a prepared f
 from __future__ import annotations
 
 import json
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -24,23 +24,26 @@ PRECISION_OF = {"gaussian": "frame", "joint": "take"}
 
 
 def fit_baseline(name: str, train: Any, params: Mapping[str, Any] | None = None, val: np.ndarray | None = None,
-                 val_mask: np.ndarray | None = None) -> Filler:
+                 val_mask: np.ndarray | None = None, names: Sequence[str] | None = None) -> Filler:
     """The one rule for fitting a baseline on training features (..., T, D) or clips [(T_i, D)].
 
     `params` are its constructor's keywords; None = the values chosen on validation
     (`chosen.BASELINE_PARAMS`) where it has some, else the class defaults; ``{}`` = the class
     defaults, whose parameters left None are then chosen on `val` under `val_mask` when given.
     A fixed window wider than the longest training sequence allows is narrowed to it (small
-    runs have short training windows)."""
+    runs have short training windows).  `names`: the training clips' names, which
+    ``style_gaussian`` groups by style (others do not read them)."""
     filler = make_filler(name, **(BASELINE_PARAMS.get(name, {}) if params is None else dict(params)))
     if hasattr(filler, "half_width") and len(getattr(filler, "half_widths", ())) == 1:
         longest = max(len(c) for c in train) if isinstance(train, (list, tuple)) else np.shape(train)[-2]
         filler.half_width = min(filler.half_width, (longest - 1) // 2)
+    if name == "style_gaussian":
+        return filler.fit(train, names=names)
     return filler.fit(train, val, val_mask) if val is not None else filler.fit(train)
 
 
 def baseline_from_arrays(name: str, arrays: Mapping[str, np.ndarray]) -> Filler:
-    """A fitted Gaussian baseline (``gaussian``, ``st_gaussian``, ``joint_gaussian``) from its
+    """A fitted Gaussian baseline (``gaussian``, ``st_gaussian``, ``joint_gaussian``, ``style_gaussian``) from its
     `to_arrays` dict, without the training data."""
     filler = make_filler(name)
     if not hasattr(filler, "load_arrays"):
@@ -84,9 +87,11 @@ def baseline_start(spec: str, data_dir: str | None, clips: np.ndarray, hidden: n
     if precision == "gaussian" and not make_filler(name, **kwargs).has_precision:
         raise GraphMoGlowError(f"--map-start {name} has no precision for the gaussian anchor: "
                                "use st_gaussian or joint_gaussian")
-    if precision == "joint" and name != "joint_gaussian":
-        raise GraphMoGlowError(f"--map-start {name} has no joint precision for the joint anchor: use joint_gaussian")
-    filler = fit_baseline(name, load_prepared(data_dir).clips("train"), kwargs)
+    if precision == "joint" and not make_filler(name, **kwargs).has_take_precision:
+        raise GraphMoGlowError(f"--map-start {name} has no joint precision for the joint anchor: "
+                               "use joint_gaussian or style_gaussian")
+    data = load_prepared(data_dir)
+    filler = fit_baseline(name, data.clips("train"), kwargs, names=data.clip_names("train"))
     return fill_start(filler, np.where(np.isnan(clips), 0.0, clips), hidden, precision)
 
 

@@ -35,6 +35,9 @@ to the frames that exist (the marginal).  ``pca`` and ``gaussian`` are their h =
   ``st_gaussian`` window densities over the take (`GaussianField`), one sparse solve per take;
   neighbouring hidden frames inform each other, so observed frames beyond a window reach into
   a gap.  Defaults: `reconstruction.chosen.BASELINE_PARAMS`.
+* ``style_gaussian``: a mixture of joint Gaussians, one of every training clip and one per style
+  (clips named alike; `fit` takes the clip names): each take is filled by the style under which
+  its observed coordinates are most likely by a margin, else by the joint Gaussian of every clip.
 * ``td_pca``: ``pca`` on time-delay embedded frames (the stacked vectors): k components fitted
   to the window's observed coordinates, frame t's hidden ones read off.  This closed form is
   the fixed point of Gloersen & Federolf's iteration (fill, project, refill) for one window.
@@ -45,7 +48,8 @@ are grouped by window pattern (observed / hidden / outside per offset and joint)
 solve per distinct pattern, not per frame.
 
 One file per family: `base` (the `Filler` contract, ``mean``), `interpolation`, `pca`
-(``pca``, ``td_pca``), `gaussians` (``gaussian``, ``st_gaussian``), `joint_gaussian`; `window`
+(``pca``, ``td_pca``), `gaussians` (``gaussian``, ``st_gaussian``), `joint_gaussian`, `mixture`
+(``style_gaussian``); `window`
 (what the windowed ones share) and `precision` (the precision types `map` reads).  A fill's
 precision comes back as a value: ``filled, precision = filler.fill_as(clips, mask, "frame" | "take")``.
 """
@@ -57,17 +61,18 @@ from .base import PRECISIONS, Filler, MeanPoseFiller
 from .gaussians import RIDGES_CM2, ConditionalGaussianFiller, SpatioTemporalGaussianFiller
 from .interpolation import InterpolationFiller
 from .joint_gaussian import JointGaussianFiller
+from .mixture import STYLE_PATTERN, StyleGaussianFiller, clip_groups
 from .pca import PCA_KS, TD_PCA_KS, PCAFiller, TimeDelayPCAFiller
 from .practice import PatternFiller, QuinticSplineFiller, RigidBodyFiller
 from .precision import FramePrecision, GaussianField, TakePrecision
 from .window import HALF_WIDTHS
 
 BASELINES = ("mean", "linear", "cubic", "pca", "gaussian", "st_gaussian", "joint_gaussian", "td_pca",
-             "quintic", "pattern", "rigid")
+             "quintic", "pattern", "rigid", "style_gaussian")
 
 _CLASSES = {"mean": MeanPoseFiller, "pca": PCAFiller, "gaussian": ConditionalGaussianFiller,
             "st_gaussian": SpatioTemporalGaussianFiller, "joint_gaussian": JointGaussianFiller,
-            "td_pca": TimeDelayPCAFiller,
+            "td_pca": TimeDelayPCAFiller, "style_gaussian": StyleGaussianFiller,
             "quintic": QuinticSplineFiller, "pattern": PatternFiller, "rigid": RigidBodyFiller}
 
 
@@ -80,7 +85,7 @@ def make_filler(name: str, **kwargs) -> Filler:
     return _CLASSES[name](**kwargs)
 
 
-__all__ = ["BASELINES", "HALF_WIDTHS", "PCA_KS", "PRECISIONS", "RIDGES_CM2", "TD_PCA_KS", "ConditionalGaussianFiller",
+__all__ = ["BASELINES", "HALF_WIDTHS", "PCA_KS", "PRECISIONS", "RIDGES_CM2", "STYLE_PATTERN", "TD_PCA_KS", "ConditionalGaussianFiller",
            "Filler", "FramePrecision", "GaussianField", "InterpolationFiller", "JointGaussianFiller", "MeanPoseFiller",
            "PCAFiller", "PatternFiller", "QuinticSplineFiller", "RigidBodyFiller", "SpatioTemporalGaussianFiller",
-           "TakePrecision", "TimeDelayPCAFiller", "make_filler"]
+           "StyleGaussianFiller", "TakePrecision", "TimeDelayPCAFiller", "clip_groups", "make_filler"]
