@@ -244,7 +244,7 @@ def test_reconstruct_command_map_from_a_baseline_with_foot_lock_and_bvh(tmp_path
     assert main(args + ["--out", str(out)]) == 2  # a baseline start needs --data
     assert "--data" in capsys.readouterr().err
     assert main(args[:-4] + args[-2:] + ["--out", str(out)]) == 2  # so does the default start
-    assert "joint_gaussian is fitted on training data" in capsys.readouterr().err
+    assert "style_gaussian is fitted on training data" in capsys.readouterr().err
     assert not out.exists()
     gauss = ["--map-set", "anchor=1", "--map-set", "anchor_metric=gaussian"]
     assert main(args[:-4] + ["--map-start", "fill"] + args[-2:] + gauss + ["--out", str(out)]) == 2
