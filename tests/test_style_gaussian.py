@@ -8,7 +8,7 @@ import pytest
 import scipy.stats
 
 from graphmoglow.errors import GraphMoGlowError
-from graphmoglow.reconstruction.baselines import JointGaussianFiller, StyleGaussianFiller, clip_groups, make_filler
+from graphmoglow.reconstruction.baselines import JointGaussianFiller, StyleGaussianFiller, clip_groups
 from graphmoglow.reconstruction.starts import baseline_from_arrays, fit_baseline
 
 M = 4
@@ -30,7 +30,7 @@ def styled_clips(rng: np.random.Generator, n: int, t: int, style: int) -> list[n
 
 def small_filler(**kw) -> StyleGaussianFiller:
     """Bandai's chosen margin and floor are in its own units: these synthetic clips pick by likelihood alone."""
-    kw = {"margin": 0.0, "floor": -np.inf, "chunk": 8, **kw}
+    kw = {"margin": 0.0, "floor": -np.inf, **kw}
     return StyleGaussianFiller(half_width=2, ridge_cm2=1e-3, **kw)
 
 
@@ -73,23 +73,28 @@ def test_each_take_is_filled_by_its_own_style(rng):
     assert lenient.last_choice.tolist() == [1, 1, 1, 2, 2, 2]
 
 
-def test_log_likelihoods_are_the_exact_marginals(rng):
-    train = styled_clips(rng, 3, 300, 0) + styled_clips(rng, 3, 300, 1)  # every field well conditioned
-    filler = small_filler(chunk=10).fit(train, names=["x_a_1", "x_a_2", "x_a_3", "x_b_1", "x_b_2", "x_b_3"])
-    clips = np.stack(styled_clips(rng, 2, 10, 0))
-    mask = rng.random((2, 10, M)) < 0.3
+@pytest.mark.parametrize("t_len", [12, 3])
+def test_log_likelihoods_are_the_exact_marginals_of_window_chunks(rng, t_len):
+    train = styled_clips(rng, 3, 300, 0) + styled_clips(rng, 3, 300, 1)  # every window well conditioned
+    filler = small_filler().fit(train, names=["x_a_1", "x_a_2", "x_a_3", "x_b_1", "x_b_2", "x_b_3"])
+    clips = np.stack(styled_clips(rng, 2, t_len, 0))
+    mask = rng.random((2, t_len, M)) < 0.3
     ll, n_obs = filler.log_likelihoods(clips, mask)
-    assert n_obs.tolist() == [(~np.repeat(m, 3, axis=-1)).sum() for m in mask]
-    exact = np.zeros_like(ll)
+    # windows of 5 frames: chunks 0-4, 5-9 and 7-11 (the last ends at the take's end); 3 frames: one chunk
+    chunks = [(0, 5), (5, 10), (7, 12)] if t_len == 12 else [(0, 3)]
+    exact, count = np.zeros_like(ll), np.zeros(2)
     for k, comp in enumerate(filler.components):
-        q, eta = comp.dense_field(10)
-        cov = np.linalg.inv(q)
-        mean = cov @ eta
+        mean, cov = comp.window_stats(2)
+        cov = cov + comp.ridge_cm2 * np.eye(len(cov))
         for i in range(2):
-            obs = ~np.repeat(mask[i], 3, axis=-1).ravel()
-            x = clips[i, :, : 3 * M].ravel()
-            exact[i, k] = scipy.stats.multivariate_normal(mean[obs], cov[np.ix_(obs, obs)]).logpdf(x[obs])
-    # equal up to one constant per take (-n_obs/2 log 2 pi, the same for every component)
+            for a, b in chunks:
+                obs = ~np.repeat(mask[i, a:b], 3, axis=-1).ravel()
+                x = clips[i, a:b, : 3 * M].ravel()
+                sub = np.arange(len(obs))
+                exact[i, k] += scipy.stats.multivariate_normal(mean[sub][obs], cov[np.ix_(sub, sub)][np.ix_(obs, obs)]).logpdf(x[obs])
+                count[i] += obs.sum() if k == 0 else 0
+    assert n_obs.tolist() == count.tolist()
+    # equal up to -1/2 log 2 pi per observed coordinate, which the scores leave out
     assert np.allclose(ll - exact, (n_obs / 2 * np.log(2 * np.pi))[:, None], rtol=0, atol=1e-6)
 
 
@@ -122,7 +127,7 @@ def test_it_travels_as_arrays_and_rejects_damaged_ones(rng):
     mask[:, 3:9, 2:] = True
     arrays = filler.to_arrays()
     back = baseline_from_arrays("style_gaussian", arrays)
-    assert back.groups == ["a", "b"] and (back.margin, back.floor, back.chunk) == (0.01, -3.0, 8)
+    assert back.groups == ["a", "b"] and (back.margin, back.floor, back.half_width) == (0.01, -3.0, 2)
     assert np.allclose(back.fill(clips, mask), filler.fill(clips, mask), atol=1e-9)
     with pytest.raises(GraphMoGlowError, match="component 2"):
         baseline_from_arrays("style_gaussian", {k: v for k, v in arrays.items() if not k.startswith("c2.")})
@@ -130,8 +135,6 @@ def test_it_travels_as_arrays_and_rejects_damaged_ones(rng):
         baseline_from_arrays("style_gaussian", {k: v for k, v in arrays.items() if k != "groups"})
     with pytest.raises(GraphMoGlowError, match="clip names"):
         small_filler().fit(train, names=["a_b_1"])
-    with pytest.raises(GraphMoGlowError, match="chunk"):
-        make_filler("style_gaussian", chunk=0)
     with pytest.raises(GraphMoGlowError, match="fitted"):
         StyleGaussianFiller().fill(clips, mask)
     assert isinstance(back.components[0], JointGaussianFiller)

@@ -36,10 +36,10 @@ BASELINE_PARAMS: dict[str, dict] = {
     "st_gaussian": {"half_width": 8, "ridge_cm2": 1e-4},
     # experiments/choose_joint_gaussian.py, Bandai val, 2026-12-15 (round 6)
     "joint_gaussian": {"half_width": 12, "ridge_cm2": 1e-4},
-    # the joint Gaussian's window and ridge per style; margin and floor: in content no window falls back, of the
-    # training clips of a left-out style or content 92-100 % do
+    # the joint Gaussian's window and ridge per style; margin and floor: in content no window falls back (0.1: 2 %),
+    # of the training clips of a left-out style or content 77-100 % do (the elderly's worst cell 1.061 x, mean 1.004 x)
     # experiments/style_margin.py, Bandai val, 2026-12-24 (round 20; and left-out elderly / run / youthful clips)
-    "style_gaussian": {"half_width": 12, "ridge_cm2": 1e-4, "margin": 0.1, "floor": 1.2},
+    "style_gaussian": {"half_width": 12, "ridge_cm2": 1e-4, "margin": 0.05, "floor": 1.2},
 }
 
 #: The joint Gaussian with its chosen window and ridge (`starts.parse_start` syntax): the start

@@ -34,21 +34,21 @@ def clip_groups(names: Iterable[str], pattern: str = STYLE_PATTERN) -> list[str 
 class StyleGaussianFiller(Filler):
     """A mixture of joint Gaussian fields: component 0 is the ``joint_gaussian`` of every training
     clip, components 1.. the joint Gaussians of the clips of one group each (a style).  A take's
-    observed coordinates have an exact log-density under each component (the field's marginal,
-    summed over chunks of `chunk` frames, `log_likelihoods`); the take is filled by the most likely
+    observed coordinates have a log-density under each component (`log_likelihoods`: the exact
+    marginal of each window-long chunk, summed over the chunks); the take is filled by the most likely
     group whose log-density beats component 0's by more than `margin` nats per observed
     coordinate and reaches `floor` nats per observed coordinate itself, else by component 0:
     motion unlike every group, or unlike the training data, keeps the plain joint Gaussian.  Its
     precisions are those of the component that fills the take.
 
     Args:
-        half_width, ridge_cm2: the group components' window and ridge (None: the joint
-            Gaussian's chosen ones); component 0 always has the chosen ones.
+        half_width: every component's window (None: the chosen one), narrowed to what each
+            group's longest training clip holds.
+        ridge_cm2: the group components' ridge (None: the chosen one); component 0 has the
+            joint Gaussian's chosen ridge.
         margin: nats per observed coordinate a group must win by (None: the chosen one).
         floor: nats per observed coordinate a group's log-density must reach (without the
             ``-1/2 log 2 pi`` of each coordinate; None: the chosen one).
-        chunk: frames per likelihood chunk (the dense field of `chunk` frames is cached per
-            component: 50 MB at 40 frames and 21 joints).
         pattern: the regular expression whose first group names a training clip's group.
     """
 
@@ -57,16 +57,14 @@ class StyleGaussianFiller(Filler):
     has_take_precision = True
 
     def __init__(self, half_width: int | None = None, ridge_cm2: float | None = None, margin: float | None = None,
-                 floor: float | None = None, chunk: int = 40, pattern: str = STYLE_PATTERN) -> None:
+                 floor: float | None = None, pattern: str = STYLE_PATTERN) -> None:
         super().__init__()
         chosen = BASELINE_PARAMS.get("style_gaussian", {})
         self.half_width = int(chosen.get("half_width", 12) if half_width is None else half_width)
         self.ridge_cm2 = float(chosen.get("ridge_cm2", 1e-4) if ridge_cm2 is None else ridge_cm2)
         self.margin = float(chosen.get("margin", 0.0) if margin is None else margin)
         self.floor = float(chosen.get("floor", -np.inf) if floor is None else floor)
-        if chunk < 1:
-            raise GraphMoGlowError(f"style_gaussian: chunk must be >= 1 frame, got {chunk}")
-        self.chunk, self.pattern = int(chunk), pattern
+        self.pattern = pattern
         self.components: list[JointGaussianFiller] = []
         self.groups: list[str] = []  # names of components 1..
 
@@ -78,15 +76,18 @@ class StyleGaussianFiller(Filler):
         if names is not None and len(names) != len(clips):
             raise GraphMoGlowError(f"style_gaussian: {len(names)} clip names for {len(clips)} clips")
         self.mean_pose = np.concatenate(clips)[:, :-3].mean(axis=0)
-        shortest = (max(len(c) for c in clips) - 1) // 2
-        chosen = BASELINE_PARAMS["joint_gaussian"]
-        self.components = [JointGaussianFiller(min(chosen["half_width"], shortest), chosen["ridge_cm2"]).fit(clips)]
         labels = clip_groups(names, self.pattern) if names is not None else [None] * len(clips)
         self.groups = sorted({g for g in labels if g is not None})
-        for g in self.groups:
-            member = [c for c, lab in zip(clips, labels) if lab == g]
-            width = min(self.half_width, (max(len(c) for c in member) - 1) // 2)
-            self.components.append(JointGaussianFiller(width, self.ridge_cm2).fit(member))
+        members = [[c for c, lab in zip(clips, labels) if lab == g] for g in self.groups]
+        # one window for every component (their likelihoods score the same chunks): narrowed to
+        # what the shortest group's longest clip holds
+        chosen = BASELINE_PARAMS["joint_gaussian"]
+        width = min([chosen["half_width"], self.half_width] + [(max(len(c) for c in mem) - 1) // 2
+                                                               for mem in [clips, *members]])
+        self.components = [JointGaussianFiller(width, chosen["ridge_cm2"]).fit(clips)]
+        self.components += [JointGaussianFiller(width, self.ridge_cm2).fit(mem) for mem in members]
+        self.half_width = width
+        self.__dict__.pop("_densities", None)
         return self
 
     def _require_components(self) -> list[JointGaussianFiller]:
@@ -94,38 +95,47 @@ class StyleGaussianFiller(Filler):
             raise GraphMoGlowError("the style_gaussian baseline must be fitted on training data first")
         return self.components
 
-    def _chunk_field(self, k: int, t_len: int) -> tuple[np.ndarray, np.ndarray, float]:
-        """Component k's dense field of `t_len` frames (Q, eta) and its log-normaliser
-        ``1/2 log|Q| - 1/2 eta^T Q^-1 eta`` (cached)."""
+    def _window_density(self, k: int, length: int) -> tuple[np.ndarray, np.ndarray, float]:
+        """Component k's Gaussian of `length` consecutive frames (its window, or the marginal of the
+        window's first `length` frames): precision P, ``eta = P mu`` and the log-normaliser
+        ``1/2 log|P| - 1/2 mu^T P mu`` (cached)."""
         import scipy.linalg
 
-        cache = self.__dict__.setdefault("_fields", {})
-        if (k, t_len) not in cache:
-            q, eta = self.components[k].dense_field(t_len)
-            factor = scipy.linalg.cho_factor(q)
-            const = float(np.log(np.diag(factor[0])).sum() - 0.5 * eta @ scipy.linalg.cho_solve(factor, eta))
-            cache[k, t_len] = (q, eta, const)
-        return cache[k, t_len]
+        cache = self.__dict__.setdefault("_densities", {})
+        if (k, length) not in cache:
+            comp = self.components[k]
+            exists = np.arange(2 * comp.half_width + 1) < length
+            mean, prec = comp._window_model(exists)
+            eta = prec @ mean
+            factor = scipy.linalg.cho_factor(prec)
+            cache[k, length] = (prec, eta, float(np.log(np.diag(factor[0])).sum() - 0.5 * mean @ eta))
+        return cache[k, length]
 
     def log_likelihoods(self, clips: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(N, K) log-density (nats, up to one constant per take) of each take's observed pose
-        coordinates under each component, summed over chunks of `chunk` frames, and (N,) the
-        number of observed coordinates."""
+        """(N, K) log-density (nats, without ``-1/2 log 2 pi`` per coordinate) of each take's
+        observed pose coordinates under each component, and (N,) their number.  A take is scored
+        in chunks of one window (2h + 1 frames; the last chunk ends at the take's last frame, so it
+        may overlap the one before; a take shorter than a window is one chunk), each chunk by the
+        exact marginal of its observed coordinates under the component's window Gaussian: a
+        pseudo-likelihood that costs one small solve per chunk, with no field to build."""
         import scipy.linalg
 
         clips, mask, m = _check(clips, mask)
         comps = self._require_components()
         n, t_len = mask.shape[:2]
+        width = 2 * comps[0].half_width + 1
+        length = min(width, t_len)
+        starts = sorted(set(range(0, t_len - length + 1, length)) | {t_len - length})
         out = np.zeros((n, len(comps)))
         hidden = np.repeat(mask, 3, axis=-1)
         pose = np.where(hidden, 0.0, np.nan_to_num(clips[..., : 3 * m].astype(np.float64)))
-        for a in range(0, t_len, self.chunk):
-            sl = slice(a, min(a + self.chunk, t_len))
-            length = sl.stop - sl.start
-            x = pose[:, sl].reshape(n, -1)
-            hid = hidden[:, sl].reshape(n, -1)
+        n_obs = np.zeros(n, dtype=np.int64)
+        for a in starts:
+            x = pose[:, a : a + length].reshape(n, -1)
+            hid = hidden[:, a : a + length].reshape(n, -1)
+            n_obs += (~hid).sum(axis=1)
             for k in range(len(comps)):
-                q, eta, const = self._chunk_field(k, length)
+                q, eta, const = self._window_density(k, length)
                 qx = x @ q
                 energy = 0.5 * (x * qx).sum(axis=1) - x @ eta
                 for i in range(n):
@@ -135,7 +145,7 @@ class StyleGaussianFiller(Filler):
                         b = eta[h] - qx[i, h]
                         energy[i] -= 0.5 * b @ scipy.linalg.cho_solve(factor, b) - np.log(np.diag(factor[0])).sum()
                 out[:, k] += const - energy
-        return out, (~hidden).reshape(n, -1).sum(axis=1)
+        return out, n_obs
 
     def choose_components(self, clips: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """(N,) the component that fills each take (0: every clip's)."""
@@ -172,9 +182,8 @@ class StyleGaussianFiller(Filler):
 
     def to_arrays(self, compact: bool = False) -> dict[str, np.ndarray]:
         """The fitted state as a dict of arrays: each component's (``c{k}.`` + its key), the
-        group names (UTF-8 bytes, newline-separated), the margin, floor and chunk."""
+        group names (UTF-8 bytes, newline-separated), the margin and the floor."""
         out = {"mean_pose": self._require_fit(), "margin": np.asarray(self.margin), "floor": np.asarray(self.floor),
-               "chunk": np.asarray(self.chunk),
                "groups": np.frombuffer("\n".join(self.groups).encode(), dtype=np.uint8).copy()}
         for k, comp in enumerate(self._require_components()):
             out.update({f"c{k}.{key}": v for key, v in comp.to_arrays(compact).items()})
@@ -184,7 +193,7 @@ class StyleGaussianFiller(Filler):
         """Restore `to_arrays`' state: this filler then fills as the one that was fitted."""
         try:
             self.mean_pose = np.asarray(arrays["mean_pose"], dtype=np.float64)
-            self.margin, self.floor, self.chunk = float(arrays["margin"]), float(arrays["floor"]), int(arrays["chunk"])
+            self.margin, self.floor = float(arrays["margin"]), float(arrays["floor"])
             text = bytes(np.asarray(arrays["groups"], dtype=np.uint8)).decode()
         except (KeyError, UnicodeDecodeError) as e:
             raise GraphMoGlowError(f"style_gaussian arrays are incomplete or damaged ({e})") from None
@@ -197,5 +206,7 @@ class StyleGaussianFiller(Filler):
             self.components.append(JointGaussianFiller().load_arrays(part))
         self.half_width = self.components[-1].half_width
         self.ridge_cm2 = self.components[-1].ridge_cm2
-        self.__dict__.pop("_fields", None)
+        if len({c.half_width for c in self.components}) != 1:
+            raise GraphMoGlowError("style_gaussian arrays: the components' windows differ")
+        self.__dict__.pop("_densities", None)
         return self
