@@ -159,6 +159,7 @@ class _Baselines:
         self.start_metric = start_metric
         self.fills: dict[tuple[str, str], np.ndarray] = {}
         self.precisions: dict[str, Any] = {}  # the map start's precision per setting (what its anchor reads)
+        self.fitted: dict[str, Any] = {}  # fillers whose parameters do not depend on the setting
 
     def fill(self, b: str, spec: str, mask: np.ndarray) -> np.ndarray:
         """Baseline `b`'s fill of the test sequences under `spec` (its mask `mask`)."""
@@ -170,8 +171,10 @@ class _Baselines:
         if b in self.CHOSEN_ON_VALIDATION:
             vmask = protocol_mask(spec, self.skel, len(self.val), self.val.shape[1], self.h, seed=self.seed + 1)
             filler = fit_baseline(b, self.train, {}, self.val, vmask)
-        else:
-            filler = fit_baseline(b, self.train, None if b == "joint_gaussian" else {}, names=self.train_names)
+        else:  # the same for every setting: fitted once
+            if b not in self.fitted:
+                self.fitted[b] = fit_baseline(b, self.train, None if b == "joint_gaussian" else {}, names=self.train_names)
+            filler = self.fitted[b]
         if b != self.start_name:
             return filler.fill(self.truth.copy(), mask)
         self.fills[b, spec], self.precisions[spec] = fill_start(filler, self.truth.copy(), mask, self.start_metric)
