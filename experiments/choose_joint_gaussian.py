@@ -6,9 +6,13 @@ protocol) and in gaps of 0.25 / 0.5 / 1 / 2 s centred in the window (`masks.prot
 mask seed 1 as choose_baselines' validation masks).  The whole window is filled at once (no crop:
 the joint fill reaches past its window through the chain of windows).  Prints each setting's
 error and its ratio to ``st_gaussian`` (h 8, ridge 1e-4 cm^2, the parameters the gap table
-uses), then the (h, ridge) with the lowest mean ratio; writes JSON.
+uses), then the chosen (h, ridge): the one with the lowest mean ratio, or with --within F the
+narrowest window (then the smallest ridge) whose mean ratio is within F of the lowest (a wider
+window costs time and checkpoint size: each step past the bar must earn its 3 %); writes JSON.
 
     python experiments/choose_joint_gaussian.py --data prepared/bandai_v2 --out out/round6/joint_val.json
+    python experiments/choose_joint_gaussian.py --data prepared/bandai --every 3 --half-widths 12,16,20,24 \
+        --ridges 1e-4 --within 0.03 --out docs/results/joint_gaussian_window_val_round21.json   # round 21
 """
 
 from __future__ import annotations
@@ -44,6 +48,8 @@ def main() -> int:
     ap.add_argument("--ridges", default="1e-4,1e-3,1e-2,1e-1")
     ap.add_argument("--kinds", default=",".join(KINDS))
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--within", type=float, default=0.0,
+                    help="choose the narrowest window whose mean ratio is within this fraction of the lowest")
     ap.add_argument("--out", required=True)
     a = ap.parse_args()
     data = load_prepared(a.data)
@@ -69,11 +75,12 @@ def main() -> int:
             save_json(Path(a.out), {"data": a.data, "split": "val", "every": a.every, "n_windows": n,
                                     "seed": a.seed, "rows": rows})
     mean = {g: float(np.mean([r["ratio"] for r in rows if (r["half_width"], r["ridge_cm2"]) == g])) for g in grid}
-    best = min(mean, key=mean.get)
+    lowest = min(mean.values())
+    best = min((g for g, v in mean.items() if v <= lowest * (1 + a.within)), key=lambda g: (g[0], g[1]))
     for g, v in sorted(mean.items()):
         print(f"h {g[0]:2d} ridge {g[1]:<6g} mean ratio to st_gaussian {v:.3f}" + ("  <- chosen" if g == best else ""))
     save_json(Path(a.out), {"data": a.data, "split": "val", "every": a.every, "n_windows": n, "seed": a.seed,
-                            "rows": rows, "mean_ratio": [[h, r, v] for (h, r), v in mean.items()],
+                            "rows": rows, "mean_ratio": [[h, r, v] for (h, r), v in mean.items()], "within": a.within,
                             "chosen": {"half_width": best[0], "ridge_cm2": best[1]}})
     return 0
 

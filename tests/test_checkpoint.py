@@ -89,13 +89,14 @@ def test_shipped_model_loads_and_generates(name):
     raw = torch.load(path, weights_only=True, map_location="cpu")
     weights = sum(t.numel() * t.element_size() for t in raw["model"].values())
     start = sum(t.numel() * t.element_size() for t in raw["map_start"]["arrays"].values())
-    # the weights within 10 MB; the map start (models/README.md) within 5 MB more per joint Gaussian
-    # it holds (each a float32 window covariance: one, or the style mixture's eight), so that
-    # reconstruct needs no training data
-    gaussians = sum(k.endswith("window_mean") for k in raw["map_start"]["arrays"])
+    # the weights within 10 MB; the map start (models/README.md) its joint Gaussians' float32 window
+    # covariances (upper triangles: one, or the style mixture's eight) and 1 MB more, so that
+    # reconstruct needs no training data; the whole file within 64 MB
+    means = [t for k, t in raw["map_start"]["arrays"].items() if k.endswith("window_mean")]
+    covariances = sum(4 * t.numel() * (t.numel() + 1) // 2 for t in means)
     assert raw["map_start"]["name"] in ("joint_gaussian", "style_gaussian") and len(raw["data"]["bone_length_cm"]) == 20
-    assert 1 <= gaussians <= 8 and weights <= 10 * 2**20 and start <= 5 * 2**20 * gaussians
-    assert path.stat().st_size <= weights + start + 2**20
+    assert 1 <= len(means) <= 8 and weights <= 10 * 2**20 and start <= covariances + 2**20
+    assert path.stat().st_size <= min(weights + start + 2**20, 64 * 2**20)
     model, info = ck.load_checkpoint(name)
     assert info["map_start"] is not None and info["map_settings"]["steps"] > 0
     assert model.config.model == SHIPPED[name] and model.skeleton.name == "bandai21"

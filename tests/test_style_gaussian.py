@@ -30,7 +30,7 @@ def styled_clips(rng: np.random.Generator, n: int, t: int, style: int) -> list[n
 
 def small_filler(**kw) -> StyleGaussianFiller:
     """Bandai's chosen margin and floor are in its own units: these synthetic clips pick by likelihood alone."""
-    kw = {"margin": 0.0, "floor": -np.inf, **kw}
+    kw = {"margin": 0.0, "floor": -np.inf, "base_half_width": 2, **kw}
     return StyleGaussianFiller(half_width=2, ridge_cm2=1e-3, **kw)
 
 
@@ -73,18 +73,20 @@ def test_each_take_is_filled_by_its_own_style(rng):
     assert lenient.last_choice.tolist() == [1, 1, 1, 2, 2, 2]
 
 
-@pytest.mark.parametrize("t_len", [12, 3])
-def test_log_likelihoods_are_the_exact_marginals_of_window_chunks(rng, t_len):
+@pytest.mark.parametrize("t_len,base", [(12, 2), (3, 2), (12, 4)])
+def test_log_likelihoods_are_the_exact_marginals_of_window_chunks(rng, t_len, base):
     train = styled_clips(rng, 3, 300, 0) + styled_clips(rng, 3, 300, 1)  # every window well conditioned
-    filler = small_filler().fit(train, names=["x_a_1", "x_a_2", "x_a_3", "x_b_1", "x_b_2", "x_b_3"])
+    filler = small_filler(base_half_width=base).fit(train, names=["x_a_1", "x_a_2", "x_a_3", "x_b_1", "x_b_2", "x_b_3"])
+    assert [c.half_width for c in filler.components] == [base, 2, 2]
     clips = np.stack(styled_clips(rng, 2, t_len, 0))
     mask = rng.random((2, t_len, M)) < 0.3
     ll, n_obs = filler.log_likelihoods(clips, mask)
-    # windows of 5 frames: chunks 0-4, 5-9 and 7-11 (the last ends at the take's end); 3 frames: one chunk
+    # the groups' windows of 5 frames: chunks 0-4, 5-9 and 7-11 (the last ends at the take's end),
+    # scored under component 0's marginal of 5 frames of its own (wider) window; 3 frames: one chunk
     chunks = [(0, 5), (5, 10), (7, 12)] if t_len == 12 else [(0, 3)]
     exact, count = np.zeros_like(ll), np.zeros(2)
     for k, comp in enumerate(filler.components):
-        mean, cov = comp.window_stats(2)
+        mean, cov = comp.window_stats(comp.half_width)
         cov = cov + comp.ridge_cm2 * np.eye(len(cov))
         for i in range(2):
             for a, b in chunks:
@@ -121,13 +123,14 @@ def test_precisions_are_the_filling_components(rng):
 
 def test_it_travels_as_arrays_and_rejects_damaged_ones(rng):
     train = styled_clips(rng, 3, 40, 0) + styled_clips(rng, 3, 40, 1)
-    filler = small_filler(margin=0.01, floor=-3.0).fit(train, names=["q_a_1", "q_a_2", "q_a_3", "q_b_1", "q_b_2", "q_b_3"])
+    filler = small_filler(margin=0.01, floor=-3.0, base_half_width=3).fit(train, names=["q_a_1", "q_a_2", "q_a_3", "q_b_1", "q_b_2", "q_b_3"])
     clips = np.stack(styled_clips(rng, 2, 16, 1))
     mask = np.zeros((2, 16, M), bool)
     mask[:, 3:9, 2:] = True
     arrays = filler.to_arrays()
     back = baseline_from_arrays("style_gaussian", arrays)
     assert back.groups == ["a", "b"] and (back.margin, back.floor, back.half_width) == (0.01, -3.0, 2)
+    assert back.base_half_width == 3  # component 0 on a wider window than the groups
     assert np.allclose(back.fill(clips, mask), filler.fill(clips, mask), atol=1e-9)
     with pytest.raises(GraphMoGlowError, match="component 2"):
         baseline_from_arrays("style_gaussian", {k: v for k, v in arrays.items() if not k.startswith("c2.")})

@@ -34,21 +34,24 @@ MAP_MIRROR = "edges"
 BASELINE_PARAMS: dict[str, dict] = {
     # experiments/choose_baselines.py, Bandai val, 2026-12-14 (round 2)
     "st_gaussian": {"half_width": 8, "ridge_cm2": 1e-4},
-    # experiments/choose_joint_gaussian.py, Bandai val, 2026-12-15 (round 6)
-    "joint_gaussian": {"half_width": 12, "ridge_cm2": 1e-4},
-    # the joint Gaussian's window and ridge per style; margin and floor: in content no window falls back (0.1: 2 %),
+    # the narrowest window within 3 % of the best mean (h 12 / 16 / 20 / 24 / 28: 1 / 0.972 / 0.949 / 0.935 / 0.928 x
+    # round 6's h 12, which was the edge of its grid 4-12); the ridge is round 6's
+    # experiments/choose_joint_gaussian.py, Bandai val, 2026-12-24 (round 21, --within 0.03; round 6: 2026-12-15)
+    "joint_gaussian": {"half_width": 20, "ridge_cm2": 1e-4},
+    # groups: round 6's joint Gaussian window and ridge per style (wider windows gain under 3 % per style, round 21);
+    # component 0 is the chosen joint Gaussian; margin and floor: in content no window falls back (0.1: 2 %),
     # of the training clips of a left-out style or content 77-100 % do (the elderly's worst cell 1.061 x, mean 1.004 x)
     # experiments/style_margin.py, Bandai val, 2026-12-24 (round 20; and left-out elderly / run / youthful clips)
     "style_gaussian": {"half_width": 12, "ridge_cm2": 1e-4, "margin": 0.05, "floor": 1.2},
 }
 
-#: The joint Gaussian with its chosen window and ridge (`starts.parse_start` syntax): the start
-#: `map`'s settings were chosen from, and a GapFlow's base.
+#: Round 6's joint Gaussian, window 12 and ridge (`starts.parse_start` syntax): the start `map`'s
+#: settings were chosen from, and a GapFlow's base (kept when round 21 widened the baseline's window).
 # experiments/choose_map.py, Bandai val, 2026-12-15 (round 6): the joint Gaussian with its chosen window and ridge
 JOINT_START = "joint_gaussian:half_width=12,ridge_cm2=1e-4"
 
-#: `map`'s start: the style mixture of joint Gaussians, which falls back to `JOINT_START`'s fill
-#: for a take like no training style; `map`'s settings are kept from that start.
+#: `map`'s start: the style mixture of joint Gaussians, which falls back to the chosen joint
+#: Gaussian's fill for a take like no training style; `map`'s settings are kept from `JOINT_START`.
 # map from it is 0.63-0.71 x the joint Gaussian on the right arm, against 0.76-0.84 from the joint Gaussian
 # experiments/style_start.py, Bandai val, 2026-12-24 (round 20)
 MAP_START = "style_gaussian"

@@ -35,21 +35,23 @@ class StyleGaussianFiller(Filler):
     """A mixture of joint Gaussian fields: component 0 is the ``joint_gaussian`` of every training
     clip, components 1.. the joint Gaussians of the clips of one group each (a style).  A take's
     observed coordinates have a log-density under each component (`log_likelihoods`: the exact
-    marginal of each window-long chunk, summed over the chunks); the take is filled by the most likely
+    marginal of each chunk of the shortest window, summed over the chunks); the take is filled by the most likely
     group whose log-density beats component 0's by more than `margin` nats per observed
     coordinate and reaches `floor` nats per observed coordinate itself, else by component 0:
     motion unlike every group, or unlike the training data, keeps the plain joint Gaussian.  Its
     precisions are those of the component that fills the take.
 
     Args:
-        half_width: every component's window (None: the chosen one), narrowed to what each
-            group's longest training clip holds.
-        ridge_cm2: the group components' ridge (None: the chosen one); component 0 has the
-            joint Gaussian's chosen ridge.
+        half_width: the group components' window (None: the chosen one), narrowed to what each
+            group's longest training clip holds; component 0 has the joint Gaussian's chosen
+            ridge (and by default its window).
+        ridge_cm2: the group components' ridge (None: the chosen one).
         margin: nats per observed coordinate a group must win by (None: the chosen one).
         floor: nats per observed coordinate a group's log-density must reach (without the
             ``-1/2 log 2 pi`` of each coordinate; None: the chosen one).
         pattern: the regular expression whose first group names a training clip's group.
+        base_half_width: component 0's window (None: the chosen joint Gaussian's), narrowed to
+            what the longest training clip holds.
     """
 
     name = "style_gaussian"
@@ -57,10 +59,12 @@ class StyleGaussianFiller(Filler):
     has_take_precision = True
 
     def __init__(self, half_width: int | None = None, ridge_cm2: float | None = None, margin: float | None = None,
-                 floor: float | None = None, pattern: str = STYLE_PATTERN) -> None:
+                 floor: float | None = None, pattern: str = STYLE_PATTERN, base_half_width: int | None = None) -> None:
         super().__init__()
         chosen = BASELINE_PARAMS.get("style_gaussian", {})
         self.half_width = int(chosen.get("half_width", 12) if half_width is None else half_width)
+        joint = BASELINE_PARAMS["joint_gaussian"]["half_width"]
+        self.base_half_width = int(joint if base_half_width is None else base_half_width)
         self.ridge_cm2 = float(chosen.get("ridge_cm2", 1e-4) if ridge_cm2 is None else ridge_cm2)
         self.margin = float(chosen.get("margin", 0.0) if margin is None else margin)
         self.floor = float(chosen.get("floor", -np.inf) if floor is None else floor)
@@ -79,12 +83,13 @@ class StyleGaussianFiller(Filler):
         labels = clip_groups(names, self.pattern) if names is not None else [None] * len(clips)
         self.groups = sorted({g for g in labels if g is not None})
         members = [[c for c, lab in zip(clips, labels) if lab == g] for g in self.groups]
-        # one window for every component (their likelihoods score the same chunks): narrowed to
-        # what the shortest group's longest clip holds
+        # component 0 is exactly the chosen joint Gaussian; the groups share one window, narrowed to
+        # what the shortest group's longest clip holds (the likelihoods score chunks of the
+        # shortest window of all, under each component's marginal of it)
         chosen = BASELINE_PARAMS["joint_gaussian"]
-        width = min([chosen["half_width"], self.half_width] + [(max(len(c) for c in mem) - 1) // 2
-                                                               for mem in [clips, *members]])
-        self.components = [JointGaussianFiller(width, chosen["ridge_cm2"]).fit(clips)]
+        longest = lambda mem: (max(len(c) for c in mem) - 1) // 2
+        width = min([self.half_width] + [longest(mem) for mem in members])
+        self.components = [JointGaussianFiller(min(self.base_half_width, longest(clips)), chosen["ridge_cm2"]).fit(clips)]
         self.components += [JointGaussianFiller(width, self.ridge_cm2).fit(mem) for mem in members]
         self.half_width = width
         self.__dict__.pop("_densities", None)
@@ -114,17 +119,17 @@ class StyleGaussianFiller(Filler):
     def log_likelihoods(self, clips: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(N, K) log-density (nats, without ``-1/2 log 2 pi`` per coordinate) of each take's
         observed pose coordinates under each component, and (N,) their number.  A take is scored
-        in chunks of one window (2h + 1 frames; the last chunk ends at the take's last frame, so it
-        may overlap the one before; a take shorter than a window is one chunk), each chunk by the
-        exact marginal of its observed coordinates under the component's window Gaussian: a
+        in chunks of the shortest component window (2h + 1 frames; the last chunk ends at the
+        take's last frame, so it may overlap the one before; a take shorter than that is one
+        chunk), each chunk by the exact marginal of its observed coordinates under the component's
+        Gaussian of that many frames: a
         pseudo-likelihood that costs one small solve per chunk, with no field to build."""
         import scipy.linalg
 
         clips, mask, m = _check(clips, mask)
         comps = self._require_components()
         n, t_len = mask.shape[:2]
-        width = 2 * comps[0].half_width + 1
-        length = min(width, t_len)
+        length = min(2 * min(c.half_width for c in comps) + 1, t_len)
         starts = sorted(set(range(0, t_len - length + 1, length)) | {t_len - length})
         out = np.zeros((n, len(comps)))
         hidden = np.repeat(mask, 3, axis=-1)
@@ -205,8 +210,9 @@ class StyleGaussianFiller(Filler):
                 raise GraphMoGlowError(f"style_gaussian arrays lack component {k} of {1 + len(self.groups)}")
             self.components.append(JointGaussianFiller().load_arrays(part))
         self.half_width = self.components[-1].half_width
+        self.base_half_width = self.components[0].half_width
         self.ridge_cm2 = self.components[-1].ridge_cm2
-        if len({c.half_width for c in self.components}) != 1:
-            raise GraphMoGlowError("style_gaussian arrays: the components' windows differ")
+        if len({c.half_width for c in self.components[1:]}) > 1:
+            raise GraphMoGlowError("style_gaussian arrays: the group components' windows differ")
         self.__dict__.pop("_densities", None)
         return self
