@@ -82,7 +82,7 @@ class SpatioTemporalGaussianFiller(_WindowFiller):
     def to_arrays(self, compact: bool = False) -> dict[str, np.ndarray]:
         """The fitted state as a dict of arrays (what a checkpoint can hold): the training mean
         pose, the window parameters and the window statistics at them.  `compact`: the
-        symmetric window covariance as its upper triangle in float32 (5 MB at h = 12, 8.6 MB at
+        symmetric window covariance as its upper triangle in float32 (5 MB at h = 12, 13 MB at
         h = 20, half of float64's full matrix; the fills are unchanged to 1e-4 cm on validation at
         h = 12, to 2e-3 cm at h = 20).  Its block-
         Toeplitz form (one lag covariance per offset, 0.4 MB) is not enough: it is not positive
