@@ -11,7 +11,7 @@ narrowest window (then the smallest ridge) whose mean ratio is within F of the l
 window costs time and checkpoint size: each step past the bar must earn its 3 %); writes JSON.
 
     python experiments/choose_joint_gaussian.py --data prepared/bandai_v2 --out out/round6/joint_val.json
-    python experiments/choose_joint_gaussian.py --data prepared/bandai --every 3 --half-widths 12,16,20,24 \
+    python experiments/choose_joint_gaussian.py --data prepared/bandai --every 3 --half-widths 12,16,20,24,28 \
         --ridges 1e-4 --within 0.03 --out docs/results/joint_gaussian_window_val_round21.json   # round 21
 """
 
@@ -76,7 +76,7 @@ def main() -> int:
                                     "seed": a.seed, "rows": rows})
     mean = {g: float(np.mean([r["ratio"] for r in rows if (r["half_width"], r["ridge_cm2"]) == g])) for g in grid}
     lowest = min(mean.values())
-    best = min((g for g, v in mean.items() if v <= lowest * (1 + a.within)), key=lambda g: (g[0], g[1]))
+    best = min(g for g, v in mean.items() if v <= lowest * (1 + a.within))  # (h, ridge): the narrowest first
     for g, v in sorted(mean.items()):
         print(f"h {g[0]:2d} ridge {g[1]:<6g} mean ratio to st_gaussian {v:.3f}" + ("  <- chosen" if g == best else ""))
     save_json(Path(a.out), {"data": a.data, "split": "val", "every": a.every, "n_windows": n, "seed": a.seed,
