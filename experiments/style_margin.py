@@ -13,6 +13,10 @@ margins' percentiles).
 
     OMP_NUM_THREADS=1 python experiments/style_margin.py --data prepared/bandai --out out/r20/margin_val.json
     OMP_NUM_THREADS=1 python experiments/style_margin.py --data prepared/bandai --exclude elderly --out out/r20/margin_elderly.json
+    OMP_NUM_THREADS=1 python experiments/style_margin.py --data prepared/bandai --clusters 7 --out out/r22/margin_val_k7.json
+
+``--clusters K``: the groups are K clusters of the training clips (`cluster_clips`; the names are
+not read), as a user whose clip names give no style gets them (round 22).
     python experiments/style_margin.py --show out/r20/margin_*.json
 """
 
@@ -41,11 +45,13 @@ MARGINS = (0.0, 0.05, 0.1, 0.15)
 FLOORS = (-np.inf, 1.0, 1.2, 1.4)
 
 
-def windows_and_filler(data, exclude: str, every: int) -> tuple[np.ndarray, StyleGaussianFiller]:
-    """The windows to fill and the mixture fitted without them (margin 0, no floor: the rule is applied here)."""
+def windows_and_filler(data, exclude: str, every: int, clusters: int = 0) -> tuple[np.ndarray, StyleGaussianFiller]:
+    """The windows to fill and the mixture fitted without them (margin 0, no floor: the rule is
+    applied here; `clusters` > 0: groups by `cluster_clips`, not by name)."""
     names = data.clip_names("train")
     kept = data.kept_clips("train", exclude)
-    filler = StyleGaussianFiller(margin=0.0, floor=-np.inf)
+    kw = {"clusters": clusters, "pattern": None} if clusters else {}
+    filler = StyleGaussianFiller(margin=0.0, floor=-np.inf, **kw)
     filler.fit(kept_clip_arrays(data, "train", exclude), names=[n for n, k in zip(names, kept) if k])
     if not exclude:
         return data.windows("val").astype(np.float64)[::every], filler
@@ -80,6 +86,7 @@ def main() -> int:
     ap.add_argument("--data")
     ap.add_argument("--exclude", default="")
     ap.add_argument("--every", type=int, default=3)
+    ap.add_argument("--clusters", type=int, default=0, help="groups by clustering the clips (K), not by name")
     ap.add_argument("--out")
     ap.add_argument("--show", nargs="+", metavar="JSON", help="print the grids of earlier runs side by side")
     a = ap.parse_args()
@@ -89,7 +96,8 @@ def main() -> int:
             line = f"margin {g['margin']:.2f} floor {g['floor'] if g['floor'] is not None else '-':>4}"
             for r in runs:
                 h = r["grid"][i]
-                line += f" | {r['exclude'] or 'in content'}: mean {h['mean_ratio']:.3f} worst {h['worst_ratio']:.3f}" \
+                tag = (r["exclude"] or "in content") + (f" k{r['clusters']}" if r.get("clusters") else "")
+                line += f" | {tag}: mean {h['mean_ratio']:.3f} worst {h['worst_ratio']:.3f}" \
                         f" fallback {h['fallback_share']:.2f}"
             print(line)
         return 0
@@ -97,9 +105,10 @@ def main() -> int:
         ap.error("--data and --out are required (or --show)")
     data = load_prepared(a.data)
     t0 = time.perf_counter()
-    w, filler = windows_and_filler(data, a.exclude, a.every)
-    result = {"command": " ".join(["python", *sys.argv]), "exclude": a.exclude, "windows": int(len(w)),
-              "groups": ["all", *filler.groups], "fit_s": round(time.perf_counter() - t0, 1), "settings": {}}
+    w, filler = windows_and_filler(data, a.exclude, a.every, a.clusters)
+    result = {"command": " ".join(["python", *sys.argv]), "exclude": a.exclude, "clusters": a.clusters,
+              "windows": int(len(w)), "groups": ["all", *filler.groups], "fit_s": round(time.perf_counter() - t0, 1),
+              "settings": {}}
     cells = {}
     for kind in KINDS:
         for joints in JOINTS:

@@ -9,6 +9,7 @@ import scipy.stats
 
 from graphmoglow.errors import GraphMoGlowError
 from graphmoglow.reconstruction.baselines import JointGaussianFiller, StyleGaussianFiller, clip_groups
+from graphmoglow.reconstruction.baselines.mixture import cluster_clips
 from graphmoglow.reconstruction.starts import baseline_from_arrays, fit_baseline
 
 M = 4
@@ -39,8 +40,8 @@ def test_clip_groups_read_the_style_from_bandai_names():
         ["elderly", "active", None]
 
 
-def test_without_names_it_is_the_joint_gaussian(rng):
-    train = styled_clips(rng, 4, 40, 0) + styled_clips(rng, 4, 40, 1)
+def test_without_names_or_windows_for_two_groups_it_is_the_joint_gaussian(rng):
+    train = styled_clips(rng, 4, 40, 0) + styled_clips(rng, 4, 40, 1)  # 128 windows of 300 coordinates
     clips = np.stack(styled_clips(rng, 3, 20, 1))
     mask = np.zeros((3, 20, M), bool)
     mask[:, 5:12, :2] = True
@@ -71,6 +72,31 @@ def test_each_take_is_filled_by_its_own_style(rng):
     lenient = small_filler(floor=float((ll.max(axis=1) / n_obs).min()) - 1e-9).fit(train, names=names)
     lenient.fill(truth, mask)
     assert lenient.last_choice.tolist() == [1, 1, 1, 2, 2, 2]
+
+
+def test_clusters_find_unnamed_styles(rng):
+    train = styled_clips(rng, 8, 60, 0) + styled_clips(rng, 8, 60, 1)
+    truth = np.repeat([0, 1], 8)
+    found = cluster_clips(train, 2, half_width=2, ridge_cm2=1e-3)
+    assert sorted(np.bincount(found).tolist()) == [8, 8]
+    assert (found == truth).all() or (found == 1 - truth).all()
+    assert (cluster_clips(train, 2, half_width=2, ridge_cm2=1e-3) == found).all()  # the seed fixes it
+    # a group of 2 windows of 60 frames each cannot make a covariance: it is emptied, and the rest renumbered
+    short = cluster_clips(train[:3] + [c[:5] for c in train[3:]], 4, half_width=2, ridge_cm2=1e-3)
+    assert set(short.tolist()) == set(range(short.max() + 1))
+    # the mixture clusters where no name gives a group, or where it is told not to read names
+    names = [f"take{i}" for i in range(16)]
+    for filler in (small_filler(clusters=2).fit(train, names=names),
+                   small_filler(clusters=2, pattern=None).fit(train, names=[f"d_walk_z_{i:03d}" for i in range(16)])):
+        assert filler.groups == ["cluster1", "cluster2"] and len(filler.components) == 3
+        clips = np.stack(styled_clips(rng, 3, 24, 0) + styled_clips(rng, 3, 24, 1))
+        mask = np.zeros((6, 24, M), bool)
+        mask[:, 8:16, 1:3] = True
+        filler.fill(clips, mask)
+        own = 1 + found[[0, 8]]  # each style's cluster component
+        assert filler.last_choice.tolist() == [own[0]] * 3 + [own[1]] * 3
+    assert small_filler(clusters=0).fit(train, names=names).groups == []
+    assert small_filler(clusters=9).fit(train[:2], names=names[:2]).groups == []  # 112 windows: under 2 per coordinate for 2
 
 
 @pytest.mark.parametrize("t_len,base", [(12, 2), (3, 2), (12, 4)])

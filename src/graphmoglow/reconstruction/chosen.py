@@ -41,8 +41,10 @@ BASELINE_PARAMS: dict[str, dict] = {
     # groups: round 6's joint Gaussian window and ridge per style (wider windows gain under 3 % per style, round 21);
     # component 0 is the chosen joint Gaussian; margin and floor: in content no window falls back (0.1: 2 %),
     # of the training clips of a left-out style or content 77-100 % do (the elderly's worst cell 1.061 x, mean 1.004 x)
+    # clusters (round 22), the groups where no clip name gives one: 7 clusters fill as the 7 named styles do
+    # (mean 0.802 x the joint Gaussian against 0.809; 14 clusters: within 1 % of 7, twice the components)
     # experiments/style_margin.py, Bandai val, 2026-12-24 (round 20; and left-out elderly / run / youthful clips)
-    "style_gaussian": {"half_width": 12, "ridge_cm2": 1e-4, "margin": 0.05, "floor": 1.2},
+    "style_gaussian": {"half_width": 12, "ridge_cm2": 1e-4, "margin": 0.05, "floor": 1.2, "clusters": 7},
 }
 
 #: Round 6's joint Gaussian, window 12 and ridge (`starts.parse_start` syntax): the start `map`'s

@@ -1,7 +1,8 @@
 """``style_gaussian``: a mixture of joint Gaussians, one fitted on every training clip and one per
-style (a group of training clips named alike); each take is filled by the component under which
-its observed coordinates are most likely, or by the one of every clip where no style is clearly
-more likely.
+style (a group of training clips named alike, or, where no name gives one, a group found by
+clustering the clips: `cluster_clips`); each take is filled by the component under which its
+observed coordinates are most likely, or by the one of every clip where no style is clearly more
+likely.
 
 Where it sits: a `joint_gaussian.JointGaussianFiller` per component; `map`'s start and the
 precision of its "joint" anchor when `chosen.MAP_START` names it.  Its arrays travel inside a
@@ -31,6 +32,84 @@ def clip_groups(names: Iterable[str], pattern: str = STYLE_PATTERN) -> list[str 
     return [f.group(1) if f else None for f in found]
 
 
+def _clip_summary(clip: np.ndarray) -> np.ndarray:
+    """A clip's k-means features: the mean pose, its spread, the mean speed of each coordinate
+    and the mean controls."""
+    pose = clip[:, :-3]
+    speed = np.abs(np.diff(pose, axis=0)).mean(axis=0) if len(pose) > 1 else np.zeros(pose.shape[1])
+    return np.concatenate([pose.mean(axis=0), pose.std(axis=0), speed, clip[:, -3:].mean(axis=0)])
+
+
+def _kmeans(x: np.ndarray, k: int, rng: np.random.Generator, restarts: int = 5, steps: int = 50) -> np.ndarray:
+    """(N,) labels of the lowest-inertia k-means of `x` (N, F) over `restarts` k-means++ seedings."""
+    best: tuple[float, np.ndarray] | None = None
+    for _ in range(restarts):
+        centres = x[rng.choice(len(x), 1)]
+        for _ in range(k - 1):
+            d2 = ((x[:, None] - centres[None]) ** 2).sum(-1).min(axis=1)
+            pick = rng.choice(len(x), p=d2 / d2.sum()) if d2.sum() > 0 else rng.choice(len(x))
+            centres = np.vstack([centres, x[pick]])
+        for _ in range(steps):
+            labels = ((x[:, None] - centres[None]) ** 2).sum(-1).argmin(axis=1)
+            moved = np.array([x[labels == j].mean(axis=0) if (labels == j).any() else centres[j] for j in range(k)])
+            if np.allclose(moved, centres):
+                break
+            centres = moved
+        inertia = float(((x - centres[labels]) ** 2).sum())
+        if best is None or inertia < best[0]:
+            best = (inertia, labels)
+    assert best is not None
+    return best[1]
+
+
+def cluster_clips(clips: Sequence[np.ndarray], k: int, half_width: int = 12, ridge_cm2: float = 1e-4,
+                  iters: int = 10, seed: int = 0) -> np.ndarray:
+    """(n_clips,) a group for each training clip (T_i, 3M + 3) without labels: k-means of the
+    clips' summaries (`_clip_summary`, standardised), then hard EM -- each clip moved to the group
+    under whose joint Gaussian (window `half_width`) its window-long chunks are most likely --
+    until no clip moves or after `iters` rounds.  The EM scores each clip under Gaussians it helped
+    fit, so it keeps a clip where it is (on Bandai-2 it moves 2-4 % of k-means' assignment); split
+    halves (each scored under the other's fits) collapse every clip into the best-estimated group
+    instead.  Groups left empty are
+    dropped and the rest renumbered 0..; clips shorter than a window keep their group, or join the
+    largest where their group holds under two windows."""
+    import scipy.linalg
+
+    rng = np.random.default_rng(seed)
+    feats = np.array([_clip_summary(c) for c in clips])
+    feats = (feats - feats.mean(axis=0)) / (feats.std(axis=0) + 1e-9)
+    labels = _kmeans(feats, k, rng)
+    width = 2 * half_width + 1
+    windows = np.array([max(0, len(c) - width + 1) for c in clips])
+    chunks, owner = [], []
+    for i, c in enumerate(clips):
+        for a in sorted(set(range(0, len(c) - width + 1, width)) | ({len(c) - width} if len(c) >= width else set())):
+            chunks.append(c[a : a + width, :-3].ravel())
+            owner.append(i)
+    x, owner = np.array(chunks).reshape(len(chunks), -1), np.array(owner, dtype=np.int64)
+    for _ in range(iters if len(chunks) else 0):
+        groups = np.unique(labels)
+        ll = np.full((len(clips), len(groups)), -np.inf)
+        for j, g in enumerate(groups):
+            if windows[labels == g].sum() < 2:  # no covariance: the group is emptied
+                continue
+            comp = JointGaussianFiller(half_width, ridge_cm2).fit([c for c, lab in zip(clips, labels) if lab == g])
+            mean, prec = comp._window_model(np.ones(width, dtype=bool))
+            log_det = np.log(np.diag(scipy.linalg.cho_factor(prec)[0])).sum()
+            d = x - mean
+            ll[:, j] = np.bincount(owner, log_det - 0.5 * np.einsum("ij,ij->i", d @ prec, d), len(clips))
+        movable = (windows > 0) & np.isfinite(ll).any(axis=1)
+        moved = np.where(movable, groups[ll.argmax(axis=1)], labels)
+        if (moved == labels).all():
+            break
+        labels = moved
+    groups = np.unique(labels)
+    held = np.array([windows[labels == g].sum() for g in groups])
+    if (held < 2).any():
+        labels = np.where(np.isin(labels, groups[held < 2]), groups[held.argmax()], labels)
+    return np.unique(labels, return_inverse=True)[1]
+
+
 class StyleGaussianFiller(Filler):
     """A mixture of joint Gaussian fields: component 0 is the ``joint_gaussian`` of every training
     clip, components 1.. the joint Gaussians of the clips of one group each (a style).  A take's
@@ -49,7 +128,11 @@ class StyleGaussianFiller(Filler):
         margin: nats per observed coordinate a group must win by (None: the chosen one).
         floor: nats per observed coordinate a group's log-density must reach (without the
             ``-1/2 log 2 pi`` of each coordinate; None: the chosen one).
-        pattern: the regular expression whose first group names a training clip's group.
+        pattern: the regular expression whose first group names a training clip's group (None:
+            names are not read).
+        clusters: how many groups `cluster_clips` finds where no clip's name gives one (None:
+            the chosen number; fewer where the training data hold under two windows per
+            coordinate of a window for each; 0 or 1: component 0 alone).
         base_half_width: component 0's window (None: the chosen joint Gaussian's), narrowed to
             what the longest training clip holds.
     """
@@ -59,7 +142,8 @@ class StyleGaussianFiller(Filler):
     has_take_precision = True
 
     def __init__(self, half_width: int | None = None, ridge_cm2: float | None = None, margin: float | None = None,
-                 floor: float | None = None, pattern: str = STYLE_PATTERN, base_half_width: int | None = None) -> None:
+                 floor: float | None = None, pattern: str | None = STYLE_PATTERN, base_half_width: int | None = None,
+                 clusters: int | None = None) -> None:
         super().__init__()
         chosen = BASELINE_PARAMS.get("style_gaussian", {})
         self.half_width = int(chosen.get("half_width", 12) if half_width is None else half_width)
@@ -69,18 +153,22 @@ class StyleGaussianFiller(Filler):
         self.margin = float(chosen.get("margin", 0.0) if margin is None else margin)
         self.floor = float(chosen.get("floor", -np.inf) if floor is None else floor)
         self.pattern = pattern
+        self.clusters = int(chosen.get("clusters", 0) if clusters is None else clusters)
         self.components: list[JointGaussianFiller] = []
         self.groups: list[str] = []  # names of components 1..
 
     def fit(self, train: Training, val: np.ndarray | None = None, val_mask: np.ndarray | None = None,
             names: Sequence[str] | None = None) -> "StyleGaussianFiller":
         """Fit component 0 on every clip of `train` ([(T_i, D)]) and one component per group of
-        `names` (the clips' names, one each; None: component 0 alone).  `val` is not used."""
+        `names` (the clips' names, one each), or, where no name gives a group, per group that
+        `cluster_clips` finds (named ``cluster1``..).  `val` is not used."""
         clips = _training_sequences(train)
         if names is not None and len(names) != len(clips):
             raise GraphMoGlowError(f"style_gaussian: {len(names)} clip names for {len(clips)} clips")
         self.mean_pose = np.concatenate(clips)[:, :-3].mean(axis=0)
-        labels = clip_groups(names, self.pattern) if names is not None else [None] * len(clips)
+        labels = clip_groups(names, self.pattern) if names is not None and self.pattern else [None] * len(clips)
+        if all(lab is None for lab in labels):
+            labels = self._clusters_of(clips)
         self.groups = sorted({g for g in labels if g is not None})
         members = [[c for c, lab in zip(clips, labels) if lab == g] for g in self.groups]
         # component 0 is exactly the chosen joint Gaussian; the groups share one window, narrowed to
@@ -94,6 +182,17 @@ class StyleGaussianFiller(Filler):
         self.half_width = width
         self.__dict__.pop("_densities", None)
         return self
+
+    def _clusters_of(self, clips: list[np.ndarray]) -> list[str | None]:
+        """Each clip's `cluster_clips` group name (all None where the data hold too few windows
+        for two groups)."""
+        width = min(self.half_width, (max(len(c) for c in clips) - 1) // 2)
+        dim = (2 * width + 1) * (clips[0].shape[1] - 3)
+        windows = sum(max(0, len(c) - 2 * width) for c in clips)
+        k = min(self.clusters, windows // (2 * dim))
+        if k < 2:
+            return [None] * len(clips)
+        return [f"cluster{g + 1}" for g in cluster_clips(clips, k, width, self.ridge_cm2)]
 
     def _require_components(self) -> list[JointGaussianFiller]:
         if not self.components:
