@@ -45,6 +45,8 @@ def main() -> int:
     ap.add_argument("--kinds", default="paper,gap0.25,gap0.5,gap1")
     ap.add_argument("--joints", default="right_arm,left_leg,right_arm+left_leg,random4")
     ap.add_argument("--every", type=int, default=3)
+    ap.add_argument("--map-from", default="joint,style",
+                    help="the starts `map` runs from (round 22: style alone, the shipped start's map taken from round 20's run)")
     ap.add_argument("--out", required=True)
     a = ap.parse_args()
     data = load_prepared(a.data)
@@ -74,17 +76,20 @@ def main() -> int:
                 if name == "style":
                     row["filled_by"] = dict(zip(groups, np.bincount(filler.last_choice, minlength=len(groups)).tolist()))
                 row[f"{name}_start_cm"] = float(_per_window(start, w, hidden).mean())
+                if name not in a.map_from.split(","):
+                    continue
                 t0 = time.perf_counter()
                 filled, _ = map_impute(model, w, hidden, start, cfg, start_precision=precision)
                 row[f"{name}_map_s"] = round(time.perf_counter() - t0, 1)
                 row[f"{name}_map_cm"] = float(_per_window(filled, w, hidden).mean())
             base = row["joint_start_cm"]
             for key in ("style_start", "joint_map", "style_map"):
-                row[f"{key}_ratio"] = row[f"{key}_cm"] / base
+                if f"{key}_cm" in row:
+                    row[f"{key}_ratio"] = row[f"{key}_cm"] / base
             result["rows"].append(row)
+            maps = ", ".join(f"from {n} {row[f'{n}_map_ratio']:.3f}" for n in ("joint", "style") if f"{n}_map_ratio" in row)
             print(f"{kind:7s} {joints:20s} joint {base:.3f} cm | style start {row['style_start_ratio']:.3f} | "
-                  f"map: from joint {row['joint_map_ratio']:.3f}, from style {row['style_map_ratio']:.3f} | "
-                  f"{row['filled_by']}", flush=True)
+                  f"map: {maps} | {row['filled_by']}", flush=True)
     save_json(Path(a.out), result)
     print(json.dumps(result))
     return 0

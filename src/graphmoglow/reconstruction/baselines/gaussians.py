@@ -30,14 +30,18 @@ class SpatioTemporalGaussianFiller(_WindowFiller):
         half_width: h, frames on each side of t; None = choose on validation (default 4).
         ridge_cm2: added to the observed covariance's diagonal (cm^2, > 0); None = choose (1e-3).
         half_widths, ridges_cm2: the grids searched on validation data.
+        controls: condition on the root's controls too (three more always-observed coordinates
+            per frame, `window._WindowFiller`).
     """
 
     name = "st_gaussian"
     has_precision = True
 
     def __init__(self, half_width: int | None = None, ridge_cm2: float | None = None,
-                 half_widths: Iterable[int] | None = None, ridges_cm2: Iterable[float] | None = None) -> None:
+                 half_widths: Iterable[int] | None = None, ridges_cm2: Iterable[float] | None = None,
+                 controls: bool = False) -> None:
         super().__init__(half_width, half_widths)
+        self.controls = bool(controls)
         grid = [ridge_cm2] if ridge_cm2 is not None else sorted(set(float(r) for r in (ridges_cm2 or RIDGES_CM2)))
         if not grid or min(grid) <= 0:
             raise GraphMoGlowError(f"ridges must be > 0 cm^2, got {grid}")
@@ -90,6 +94,8 @@ class SpatioTemporalGaussianFiller(_WindowFiller):
         mean, cov = self.window_stats(self.half_width)
         out = {"mean_pose": self._require_fit(), "half_width": np.asarray(self.half_width),
                "ridge_cm2": np.asarray(self.ridge_cm2)}
+        if self.control_scale is not None:
+            out["control_scale"] = self.control_scale
         if compact:
             upper = cov[np.triu_indices(len(cov))].astype(np.float32)
             return {**out, "window_mean": mean.astype(np.float32), "window_cov_upper": upper}
@@ -101,6 +107,9 @@ class SpatioTemporalGaussianFiller(_WindowFiller):
         self.half_width, self.ridge_cm2 = int(arrays["half_width"]), float(arrays["ridge_cm2"])
         self.half_widths, self.ridges_cm2 = [self.half_width], [self.ridge_cm2]
         self._poses = None
+        scale = arrays.get("control_scale")
+        self.control_scale = None if scale is None else np.asarray(scale, dtype=np.float64).reshape(3)
+        self.controls = self.control_scale is not None
         mean = np.asarray(arrays["window_mean"], dtype=np.float64)
         if "window_cov_upper" in arrays:
             n = len(mean)

@@ -33,9 +33,11 @@ class JointGaussianFiller(SpatioTemporalGaussianFiller):
     has_take_precision = True
 
     def __init__(self, half_width: int | None = None, ridge_cm2: float | None = None,
-                 half_widths: Iterable[int] | None = None, ridges_cm2: Iterable[float] | None = None) -> None:
-        super().__init__(half_width, ridge_cm2, half_widths, ridges_cm2)
+                 half_widths: Iterable[int] | None = None, ridges_cm2: Iterable[float] | None = None,
+                 controls: bool | None = None) -> None:
         chosen = BASELINE_PARAMS["joint_gaussian"]  # defaults: the validated ones (a fill costs seconds, not ms)
+        super().__init__(half_width, ridge_cm2, half_widths, ridges_cm2,
+                         bool(chosen.get("controls", False)) if controls is None else controls)
         self.half_width = chosen["half_width"] if half_width is None else int(half_width)
         self.ridge_cm2 = chosen["ridge_cm2"] if ridge_cm2 is None else float(ridge_cm2)
 
@@ -43,7 +45,7 @@ class JointGaussianFiller(SpatioTemporalGaussianFiller):
         """`fill`, and the joint precision of each take's fill (`TakePrecision`)."""
         return self.fill_as(clips, mask, "take")
 
-    def _fill_pose(self, out: np.ndarray, mask: np.ndarray, m: int, collect: Any = None) -> None:
+    def _fill_frames(self, out: np.ndarray, mask: np.ndarray, m: int, collect: Any = None) -> None:
         import scipy.sparse
         import scipy.sparse.linalg
 
@@ -96,6 +98,8 @@ class JointGaussianFiller(SpatioTemporalGaussianFiller):
         `t_len` frames as ``1/2 x^T Q x - eta^T x + const`` over its pose coordinates (frame, then
         coordinate).  It does not depend on the mask, so takes of one length share it (cached):
         `fill_dense` fills them with one small dense solve each."""
+        if self.control_scale is not None:
+            raise GraphMoGlowError("the dense field is of pose coordinates only: fit the joint Gaussian without controls")
         cache = self.__dict__.setdefault("_dense", {})
         if t_len not in cache:
             p3 = self._require_fit().shape[0]

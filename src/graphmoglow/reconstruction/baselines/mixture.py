@@ -130,6 +130,8 @@ class StyleGaussianFiller(Filler):
             ``-1/2 log 2 pi`` of each coordinate; None: the chosen one).
         pattern: the regular expression whose first group names a training clip's group (None:
             names are not read).
+        controls: every component conditions on the root's controls too (`window._WindowFiller`;
+            None: the chosen setting); the likelihoods still score the pose coordinates alone.
         clusters: how many groups `cluster_clips` finds where no clip's name gives one (None:
             the chosen number; fewer where the training data hold under two windows per
             coordinate of a window for each; 0 or 1: component 0 alone).
@@ -143,7 +145,7 @@ class StyleGaussianFiller(Filler):
 
     def __init__(self, half_width: int | None = None, ridge_cm2: float | None = None, margin: float | None = None,
                  floor: float | None = None, pattern: str | None = STYLE_PATTERN, base_half_width: int | None = None,
-                 clusters: int | None = None) -> None:
+                 controls: bool | None = None, clusters: int | None = None) -> None:
         super().__init__()
         chosen = BASELINE_PARAMS.get("style_gaussian", {})
         self.half_width = int(chosen.get("half_width", 12) if half_width is None else half_width)
@@ -154,6 +156,7 @@ class StyleGaussianFiller(Filler):
         self.floor = float(chosen.get("floor", -np.inf) if floor is None else floor)
         self.pattern = pattern
         self.clusters = int(chosen.get("clusters", 0) if clusters is None else clusters)
+        self.controls = bool(chosen.get("controls", False) if controls is None else controls)
         self.components: list[JointGaussianFiller] = []
         self.groups: list[str] = []  # names of components 1..
 
@@ -177,8 +180,9 @@ class StyleGaussianFiller(Filler):
         chosen = BASELINE_PARAMS["joint_gaussian"]
         longest = lambda mem: (max(len(c) for c in mem) - 1) // 2
         width = min([self.half_width] + [longest(mem) for mem in members])
-        self.components = [JointGaussianFiller(min(self.base_half_width, longest(clips)), chosen["ridge_cm2"]).fit(clips)]
-        self.components += [JointGaussianFiller(width, self.ridge_cm2).fit(mem) for mem in members]
+        base = JointGaussianFiller(min(self.base_half_width, longest(clips)), chosen["ridge_cm2"], controls=self.controls)
+        self.components = [base.fit(clips)]
+        self.components += [JointGaussianFiller(width, self.ridge_cm2, controls=self.controls).fit(mem) for mem in members]
         self.half_width = width
         self.__dict__.pop("_densities", None)
         return self
@@ -233,6 +237,9 @@ class StyleGaussianFiller(Filler):
         out = np.zeros((n, len(comps)))
         hidden = np.repeat(mask, 3, axis=-1)
         pose = np.where(hidden, 0.0, np.nan_to_num(clips[..., : 3 * m].astype(np.float64)))
+        if comps[0].control_scale is not None:  # the controls integrated out: the pose's own marginal
+            pose = np.concatenate([pose, np.zeros((n, t_len, 3))], axis=-1)
+            hidden = np.concatenate([hidden, np.ones((n, t_len, 3), dtype=bool)], axis=-1)
         n_obs = np.zeros(n, dtype=np.int64)
         for a in starts:
             x = pose[:, a : a + length].reshape(n, -1)
@@ -310,6 +317,9 @@ class StyleGaussianFiller(Filler):
             self.components.append(JointGaussianFiller().load_arrays(part))
         self.half_width = self.components[-1].half_width
         self.base_half_width = self.components[0].half_width
+        self.controls = self.components[0].control_scale is not None
+        if any((c.control_scale is not None) != self.controls for c in self.components):
+            raise GraphMoGlowError("style_gaussian arrays: the components differ in whether they hold the controls")
         self.ridge_cm2 = self.components[-1].ridge_cm2
         if len({c.half_width for c in self.components[1:]}) > 1:
             raise GraphMoGlowError("style_gaussian arrays: the group components' windows differ")

@@ -15,6 +15,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 
 from ...errors import GraphMoGlowError
 from .base import Filler, Training, _hidden_error, _training_sequences
+from .precision import FrameBlocks
 
 #: Window half-widths searched on validation data when a parameter is left as None.
 HALF_WIDTHS = (0, 1, 2, 4, 8)
@@ -41,8 +42,34 @@ def _window_stats(poses: list[np.ndarray], half_width: int) -> tuple[np.ndarray,
 _OUTSIDE = 2  # window-pattern code of a frame beyond the sequence (0 = observed, 1 = hidden)
 
 
+def _control_scale(seqs: list[np.ndarray]) -> np.ndarray:
+    """(3,) the factors that give each control the pose coordinates' typical spread (cm), so that
+    one ridge treats both alike."""
+    frames = np.concatenate(seqs)
+    pose_sd = float(np.sqrt(frames[:, :-3].var(axis=0).mean()))
+    return pose_sd / np.maximum(frames[:, -3:].std(axis=0), 1e-9)
+
+
+class _PoseBlocks:
+    """A `FrameBlocks` seen through the frames' pose coordinates: each precision block of a fill
+    whose frames also hold the controls is cut to its first `p3` rows and columns."""
+
+    def __init__(self, inner: FrameBlocks, p3: int) -> None:
+        self.inner, self.p3 = inner, p3
+
+    def add(self, seqs: np.ndarray, frames: np.ndarray, block: np.ndarray) -> None:
+        self.inner.add(seqs, frames, block[: self.p3, : self.p3])
+
+
 class _WindowFiller(Filler):
-    """Fillers over windows t-h..t+h (grouped by pattern); subclasses give `_window_predict`, `_grid`."""
+    """Fillers over windows t-h..t+h (grouped by pattern); subclasses give `_window_predict`, `_grid`.
+
+    Where `controls` is set, each frame's vector is its pose and then its three controls (scaled
+    by `control_scale` to the pose's spread) as one more joint that is never hidden: the
+    window statistics, and every fill, then condition on the root's motion as well."""
+
+    #: whether the controls join each frame's vector (as always-observed coordinates)
+    controls = False
 
     def __init__(self, half_width: int | None, half_widths: Iterable[int] | None) -> None:
         super().__init__()
@@ -53,11 +80,15 @@ class _WindowFiller(Filler):
         self.half_width = 4 if half_width is None else int(half_width)
         self.validation: dict[tuple, float] = {}
         self._poses: list[np.ndarray] | None = None  # training poses; _cache: what they give
+        self.control_scale: np.ndarray | None = None  # (3,) where the controls join the frames
         self._cache: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
 
     def fit(self, train: Training, val: np.ndarray | None = None, val_mask: np.ndarray | None = None) -> "Filler":
         """Keep the training poses; `val` (N, T, D), `val_mask` (N, T, M) choose parameters left None."""
-        self._poses = [c[:, :-3] for c in _training_sequences(train)]
+        seqs = _training_sequences(train)
+        self.control_scale = _control_scale(seqs) if self.controls else None
+        self._poses = [c[:, :-3] if self.control_scale is None else
+                       np.concatenate([c[:, :-3], c[:, -3:] * self.control_scale], axis=1) for c in seqs]
         self.mean_pose = np.concatenate(self._poses).mean(axis=0)
         self._cache = {}
         if val is not None:
@@ -99,6 +130,19 @@ class _WindowFiller(Filler):
         raise GraphMoGlowError(f"the {self.name} baseline has no precision; use st_gaussian or joint_gaussian")
 
     def _fill_pose(self, out: np.ndarray, mask: np.ndarray, m: int, collect: Any = None) -> None:
+        extra = 0 if self.control_scale is None else 3
+        if self._require_fit().shape[0] != 3 * m + extra:
+            raise GraphMoGlowError(f"fitted on {(self.mean_pose.shape[0] - extra) // 3} joints, clips have {m}")
+        if not extra:
+            return self._fill_frames(out, mask, m, collect)
+        p3 = 3 * m  # the controls as joint m + 1: (pose, scaled controls, controls) and never hidden
+        wide = np.concatenate([out[..., :p3], out[..., p3 : p3 + 3] * self.control_scale, out[..., p3:]], axis=-1)
+        wide_mask = np.concatenate([mask, np.zeros(mask.shape[:2] + (1,), dtype=bool)], axis=-1)
+        self._fill_frames(wide, wide_mask, m + 1, _PoseBlocks(collect, p3) if isinstance(collect, FrameBlocks) else collect)
+        out[..., :p3] = wide[..., :p3]
+
+    def _fill_frames(self, out: np.ndarray, mask: np.ndarray, m: int, collect: Any = None) -> None:
+        """`_fill_pose` over frames of `m` joints (the controls, where they join, among them)."""
         if self._require_fit().shape[0] != 3 * m:
             raise GraphMoGlowError(f"fitted on {self.mean_pose.shape[0] // 3} joints, clips have {m}")
         h, p3, (n, t) = self.half_width, 3 * m, out.shape[:2]
