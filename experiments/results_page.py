@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-SECTIONS = ("models", "round21", "round20", "round19", "round18", "round17", "round8", "table1", "table2", "gap_table_shipped", "gap_table", "targets")
+SECTIONS = ("models", "round22", "round21", "round20", "round19", "round18", "round17", "round8", "table1", "table2", "gap_table_shipped", "gap_table", "targets")
 
 HEAD = """# Results
 

@@ -240,7 +240,7 @@ def test_joint_gaussian_fill_is_the_mode_of_the_field_and_its_precision_the_fiel
     train, test = ar1_clips(rng, 20, 200, 0.6), ar1_clips(rng, 2, 12, 0.6)
     mask = np.zeros((2, 12, M), bool)
     mask[0, 0:3, 1] = mask[0, 5:8, 0] = mask[1, 4:9, :2] = True
-    filler = make_filler("joint_gaussian", half_width=2, ridge_cm2=0.5).fit(train)
+    filler = make_filler("joint_gaussian", half_width=2, ridge_cm2=0.5, controls=False).fit(train)
     out, prec = filler.fill_with_precision(test, mask)
     assert np.array_equal(out, filler.fill(test, mask))
     field = filler.gaussian_field(mask)
@@ -506,7 +506,7 @@ def test_joint_gaussian_dense_fill_is_its_sparse_fill(rng):
     train, test = ar1_clips(rng, 20, 200, 0.6), ar1_clips(rng, 3, 12, 0.6)
     mask = np.zeros((3, 12, M), bool)
     mask[0, 0:3, 1] = mask[0, 5:8, 0] = mask[1, 4:9, :2] = True  # take 2: nothing hidden
-    filler = make_filler("joint_gaussian", half_width=2, ridge_cm2=0.5).fit(train)
+    filler = make_filler("joint_gaussian", half_width=2, ridge_cm2=0.5, controls=False).fit(train)
     dense = filler.fill_dense(test, mask)
     np.testing.assert_allclose(dense, filler.fill(test, mask), rtol=0, atol=1e-9)
     obs = ~np.repeat(mask, 3, axis=-1)

@@ -68,7 +68,8 @@ def test_controls_are_one_more_never_hidden_joint(rng, cls):
     assert np.array_equal(back.fill(clips, mask), with_c.fill(clips, mask))
     if cls is JointGaussianFiller:
         with pytest.raises(GraphMoGlowError, match="pose coordinates only"):
-            with_c.fill_dense(clips, mask)
+            with_c.dense_field(16)
+        assert np.array_equal(with_c.fill_dense(clips, mask), with_c.fill(clips, mask))
     with pytest.raises(GraphMoGlowError, match="fitted on 3 joints, clips have 2"):
         with_c.fill(clips[..., 3:], mask[..., 1:])
 

@@ -101,8 +101,8 @@ def test_clusters_find_unnamed_styles(rng):
 
 @pytest.mark.parametrize("t_len,base", [(12, 2), (3, 2), (12, 4)])
 def test_log_likelihoods_are_the_exact_marginals_of_window_chunks(rng, t_len, base):
-    train = styled_clips(rng, 3, 300, 0) + styled_clips(rng, 3, 300, 1)  # every window well conditioned
-    filler = small_filler(base_half_width=base).fit(train, names=["x_a_1", "x_a_2", "x_a_3", "x_b_1", "x_b_2", "x_b_3"])
+    train = styled_clips(rng, 3, 300, 0) + styled_clips(rng, 3, 300, 1)  # every window well conditioned (pose only)
+    filler = small_filler(base_half_width=base, controls=False).fit(train, names=["x_a_1", "x_a_2", "x_a_3", "x_b_1", "x_b_2", "x_b_3"])
     assert [c.half_width for c in filler.components] == [base, 2, 2]
     clips = np.stack(styled_clips(rng, 2, t_len, 0))
     mask = rng.random((2, t_len, M)) < 0.3

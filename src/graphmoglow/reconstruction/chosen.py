@@ -36,21 +36,25 @@ BASELINE_PARAMS: dict[str, dict] = {
     "st_gaussian": {"half_width": 8, "ridge_cm2": 1e-4},
     # the narrowest window within 3 % of the best mean (h 12 / 16 / 20 / 24 / 28: 1 / 0.972 / 0.949 / 0.935 / 0.928 x
     # round 6's h 12, which was the edge of its grid 4-12); the ridge is round 6's
+    # controls (round 22, experiments/gaussian_controls.py): conditioned on the root's controls too, 0.874-0.994 x
+    # without them in all 16 settings (mean 0.948; the left leg's 1-s gaps 0.879)
     # experiments/choose_joint_gaussian.py, Bandai val, 2026-12-24 (round 21, --within 0.03; round 6: 2026-12-15)
-    "joint_gaussian": {"half_width": 20, "ridge_cm2": 1e-4},
+    "joint_gaussian": {"half_width": 20, "ridge_cm2": 1e-4, "controls": True},
     # groups: round 6's joint Gaussian window and ridge per style (wider windows gain under 3 % per style, round 21);
     # component 0 is the chosen joint Gaussian; margin and floor: in content no window falls back (0.1: 2 %),
     # of the training clips of a left-out style or content 77-100 % do (the elderly's worst cell 1.061 x, mean 1.004 x)
     # clusters (round 22), the groups where no clip name gives one: 7 clusters fill as the 7 named styles do
-    # (mean 0.802 x the joint Gaussian against 0.809; 14 clusters: within 1 % of 7, twice the components)
+    # (mean 0.802 x the joint Gaussian against 0.809; 14 clusters: within 1 % of 7, twice the components);
+    # controls (round 22, experiments/gaussian_controls.py): 0.865-1.000 x without them, mean 0.955
     # experiments/style_margin.py, Bandai val, 2026-12-24 (round 20; and left-out elderly / run / youthful clips)
-    "style_gaussian": {"half_width": 12, "ridge_cm2": 1e-4, "margin": 0.05, "floor": 1.2, "clusters": 7},
+    "style_gaussian": {"half_width": 12, "ridge_cm2": 1e-4, "margin": 0.05, "floor": 1.2, "clusters": 7,
+                       "controls": True},
 }
 
 #: Round 6's joint Gaussian, window 12 and ridge (`starts.parse_start` syntax): the start `map`'s
 #: settings were chosen from, and a GapFlow's base (kept when round 21 widened the baseline's window).
 # experiments/choose_map.py, Bandai val, 2026-12-15 (round 6): the joint Gaussian with its chosen window and ridge
-JOINT_START = "joint_gaussian:half_width=12,ridge_cm2=1e-4"
+JOINT_START = "joint_gaussian:half_width=12,ridge_cm2=1e-4,controls=false"
 
 #: `map`'s start: the style mixture of joint Gaussians, which falls back to the chosen joint
 #: Gaussian's fill for a take like no training style; `map`'s settings are kept from `JOINT_START`.

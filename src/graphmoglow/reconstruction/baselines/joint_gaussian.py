@@ -119,7 +119,10 @@ class JointGaussianFiller(SpatioTemporalGaussianFiller):
     def fill_dense(self, clips: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """`fill` of takes (N, T, D) by dense solves against `dense_field(T)`: the same mode (to
         rounding), milliseconds per take of a few hundred hidden coordinates, for short takes
-        (T * 3M up to a few thousand; the GapFlow's training windows and its joint-Gaussian base)."""
+        (T * 3M up to a few thousand; the GapFlow's training windows and its joint-Gaussian base).
+        A joint Gaussian with the controls has no dense field of its own: it fills by `fill`."""
+        if self.control_scale is not None:
+            return self.fill(clips, mask)
         clips = np.asarray(clips)
         mask = np.asarray(mask, dtype=bool)
         n, t_len, _ = clips.shape

@@ -93,7 +93,7 @@ def cluster_clips(clips: Sequence[np.ndarray], k: int, half_width: int = 12, rid
         for j, g in enumerate(groups):
             if windows[labels == g].sum() < 2:  # no covariance: the group is emptied
                 continue
-            comp = JointGaussianFiller(half_width, ridge_cm2).fit([c for c, lab in zip(clips, labels) if lab == g])
+            comp = JointGaussianFiller(half_width, ridge_cm2, controls=False).fit([c for c, lab in zip(clips, labels) if lab == g])
             mean, prec = comp._window_model(np.ones(width, dtype=bool))
             log_det = np.log(np.diag(scipy.linalg.cho_factor(prec)[0])).sum()
             d = x - mean
