@@ -68,7 +68,7 @@ def cluster_clips(clips: Sequence[np.ndarray], k: int, half_width: int = 12, rid
     clips' summaries (`_clip_summary`, standardised), then hard EM -- each clip moved to the group
     under whose joint Gaussian (window `half_width`) its window-long chunks are most likely --
     until no clip moves or after `iters` rounds.  The EM scores each clip under Gaussians it helped
-    fit, so it keeps a clip where it is (on Bandai-2 it moves 2-4 % of k-means' assignment); split
+    fit, so it keeps a clip where it is (on Bandai-2: 61 moves of 770 clips over 9 rounds); split
     halves (each scored under the other's fits) collapse every clip into the best-estimated group
     instead.  Groups left empty are
     dropped and the rest renumbered 0..; clips shorter than a window keep their group, or join the
@@ -204,16 +204,24 @@ class StyleGaussianFiller(Filler):
         return self.components
 
     def _window_density(self, k: int, length: int) -> tuple[np.ndarray, np.ndarray, float]:
-        """Component k's Gaussian of `length` consecutive frames (its window, or the marginal of the
-        window's first `length` frames): precision P, ``eta = P mu`` and the log-normaliser
-        ``1/2 log|P| - 1/2 mu^T P mu`` (cached)."""
+        """Component k's Gaussian of the pose coordinates of `length` consecutive frames (its
+        window, or the marginal of the window's first `length` frames; with the controls, their
+        marginal too: the controls integrated out): precision P, ``eta = P mu`` and the
+        log-normaliser ``1/2 log|P| - 1/2 mu^T P mu`` (cached)."""
         import scipy.linalg
 
         cache = self.__dict__.setdefault("_densities", {})
         if (k, length) not in cache:
             comp = self.components[k]
             exists = np.arange(2 * comp.half_width + 1) < length
-            mean, prec = comp._window_model(exists)
+            if comp.control_scale is None:
+                mean, prec = comp._window_model(exists)
+            else:  # the marginal of (S + r I) over the pose coordinates is their own block + r I
+                full_mean, cov = comp.window_stats(comp.half_width)
+                per = len(comp.mean_pose)
+                keep = np.repeat(exists, per) & np.tile(np.arange(per) < per - 3, len(exists))
+                prec = np.linalg.inv(cov[np.ix_(keep, keep)] + comp.ridge_cm2 * np.eye(int(keep.sum())))
+                mean, prec = full_mean[keep], (prec + prec.T) / 2
             eta = prec @ mean
             factor = scipy.linalg.cho_factor(prec)
             cache[k, length] = (prec, eta, float(np.log(np.diag(factor[0])).sum() - 0.5 * mean @ eta))
@@ -237,9 +245,6 @@ class StyleGaussianFiller(Filler):
         out = np.zeros((n, len(comps)))
         hidden = np.repeat(mask, 3, axis=-1)
         pose = np.where(hidden, 0.0, np.nan_to_num(clips[..., : 3 * m].astype(np.float64)))
-        if comps[0].control_scale is not None:  # the controls integrated out: the pose's own marginal
-            pose = np.concatenate([pose, np.zeros((n, t_len, 3))], axis=-1)
-            hidden = np.concatenate([hidden, np.ones((n, t_len, 3), dtype=bool)], axis=-1)
         n_obs = np.zeros(n, dtype=np.int64)
         for a in starts:
             x = pose[:, a : a + length].reshape(n, -1)
