@@ -26,5 +26,5 @@ $PY experiments/gap_table.py --show "$OUT/test_a.json" "$OUT/test_b.json" --merg
 cp "$OUT/practice.json" docs/results/practice_fills_shipped_test.json
 $PY experiments/gap_table.py --show docs/results/gap_table_shipped_test.json docs/results/practice_fills_shipped_test.json \
     --section "Gap filling with the shipped MG: every method x setting (test split, 58 windows, seed-2 masks)" \
-    "docs/log/round-21.md, \"The test table\"" "experiments/shipped_gap_table.sh" \
+    "docs/log/round-23.md, \"The test table\"" "experiments/shipped_gap_table.sh" \
     --out docs/results/gap_table_shipped.json

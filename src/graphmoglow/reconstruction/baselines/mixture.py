@@ -40,6 +40,15 @@ def _clip_summary(clip: np.ndarray) -> np.ndarray:
     return np.concatenate([pose.mean(axis=0), pose.std(axis=0), speed, clip[:, -3:].mean(axis=0)])
 
 
+def _chunk_starts(t_len: int, length: int) -> list[int]:
+    """The first frames of the `length`-frame chunks a take of `t_len` frames is scored in: every
+    `length` frames, and one more ending at the take's last frame (it may overlap the one before);
+    none when the take is shorter than a chunk."""
+    if t_len < length:
+        return []
+    return sorted(set(range(0, t_len - length + 1, length)) | {t_len - length})
+
+
 def _kmeans(x: np.ndarray, k: int, rng: np.random.Generator, restarts: int = 5, steps: int = 50) -> np.ndarray:
     """(N,) labels of the lowest-inertia k-means of `x` (N, F) over `restarts` k-means++ seedings."""
     best: tuple[float, np.ndarray] | None = None
@@ -83,7 +92,7 @@ def cluster_clips(clips: Sequence[np.ndarray], k: int, half_width: int = 12, rid
     windows = np.array([max(0, len(c) - width + 1) for c in clips])
     chunks, owner = [], []
     for i, c in enumerate(clips):
-        for a in sorted(set(range(0, len(c) - width + 1, width)) | ({len(c) - width} if len(c) >= width else set())):
+        for a in _chunk_starts(len(c), width):
             chunks.append(c[a : a + width, :-3].ravel())
             owner.append(i)
     x, owner = np.array(chunks).reshape(len(chunks), -1), np.array(owner, dtype=np.int64)
@@ -241,7 +250,7 @@ class StyleGaussianFiller(Filler):
         comps = self._require_components()
         n, t_len = mask.shape[:2]
         length = min(2 * min(c.half_width for c in comps) + 1, t_len)
-        starts = sorted(set(range(0, t_len - length + 1, length)) | {t_len - length})
+        starts = _chunk_starts(t_len, length)
         out = np.zeros((n, len(comps)))
         hidden = np.repeat(mask, 3, axis=-1)
         pose = np.where(hidden, 0.0, np.nan_to_num(clips[..., : 3 * m].astype(np.float64)))
