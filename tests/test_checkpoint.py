@@ -9,6 +9,7 @@ import torch
 
 from graphmoglow import checkpoint as ck
 from graphmoglow.errors import GraphMoGlowError
+from graphmoglow.reconstruction.chosen import BASELINE_PARAMS
 from graphmoglow.sampling import generate
 
 from gen_fixtures import tiny_model, write_checkpoint
@@ -96,6 +97,10 @@ def test_shipped_model_loads_and_generates(name):
     covariances = sum(4 * t.numel() * (t.numel() + 1) // 2 for t in means)
     assert raw["map_start"]["name"] in ("joint_gaussian", "style_gaussian") and len(raw["data"]["bone_length_cm"]) == 20
     assert 1 <= len(means) <= 8 and weights <= 10 * 2**20 and start <= covariances + 2**20
+    if raw["map_start"]["name"] == "style_gaussian":  # the mixture's rule is the chosen one (re-shipped when chosen)
+        chosen = BASELINE_PARAMS["style_gaussian"]
+        carried = {key: float(raw["map_start"]["arrays"][key]) for key in ("margin", "floor")}
+        assert carried == {"margin": chosen["margin"], "floor": chosen["floor"]}
     assert path.stat().st_size <= min(weights + start + 2**20, 64 * 2**20)
     model, info = ck.load_checkpoint(name)
     assert info["map_start"] is not None and info["map_settings"]["steps"] > 0

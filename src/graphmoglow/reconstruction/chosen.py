@@ -41,13 +41,15 @@ BASELINE_PARAMS: dict[str, dict] = {
     # experiments/choose_joint_gaussian.py, Bandai val, 2026-12-24 (round 21, --within 0.03; round 6: 2026-12-15)
     "joint_gaussian": {"half_width": 20, "ridge_cm2": 1e-4, "controls": True},
     # groups: round 6's joint Gaussian window and ridge per style (wider windows gain under 3 % per style, round 21);
-    # component 0 is the chosen joint Gaussian; margin and floor: in content no window falls back (0.1: 2 %),
-    # of the training clips of a left-out style or content 77-100 % do (the elderly's worst cell 1.061 x, mean 1.004 x)
+    # component 0 is the chosen joint Gaussian; floor (round 20): sends every left-out run back; margin (round 23,
+    # with the controls): 0.1, where 0.05 left the left-out elderly clips' worst cell 1.054 x the joint Gaussian
+    # (16 % of their windows filled by a style) and 0.1 sends all of them back (1.000 x), for 1 in-content validation
+    # window-setting of 752 falling back (the mean 0.8087 -> 0.8088 x; before the controls 0.1 cost 2 %)
     # clusters (round 22), the groups where no clip name gives one: 7 clusters fill as the 7 named styles do
     # (mean 0.802 x the joint Gaussian against 0.809; 14 clusters: within 1 % of 7, twice the components);
     # controls (round 22, experiments/gaussian_controls.py): 0.865-1.000 x without them, mean 0.955
-    # experiments/style_margin.py, Bandai val, 2026-12-24 (round 20; and left-out elderly / run / youthful clips)
-    "style_gaussian": {"half_width": 12, "ridge_cm2": 1e-4, "margin": 0.05, "floor": 1.2, "clusters": 7,
+    # experiments/style_margin.py, Bandai val, 2026-12-25 (round 23; round 20: 2026-12-24; and left-out elderly / run / youthful clips)
+    "style_gaussian": {"half_width": 12, "ridge_cm2": 1e-4, "margin": 0.1, "floor": 1.2, "clusters": 7,
                        "controls": True},
 }
 
