@@ -3,27 +3,27 @@
 # from its style-mixture start, guarded as `reconstruct`'s default is) and its `fill`, against every
 # classical baseline, the style mixture itself and the capture-software fills (run here too, on the
 # same 58 test windows, every 3rd, and seed-2 masks), in all 24 settings; then the results page's section.
-# Two one-thread processes side by side, then the merge: the gaps and the right arm's random dropouts / the
-# other three random-dropout settings (each random-dropout `map` cell takes 20-23 min on a shared core, a gap
-# cell 1.5-4 min, so the two halves are about equal work).
-#   experiments/shipped_gap_table.sh        (DATA=prepared/bandai, OUT=out/shipped_gap; round 20: about 65 min on 2 cores)
+# Two one-thread processes side by side (the gaps / the random dropouts, about equal work), then the merge.
+#   experiments/shipped_gap_table.sh        (DATA=prepared/bandai, OUT=out/shipped_gap; round 20: about 65 min on 2 cores;
+#   round 21 ran the same settings as four processes beside other jobs, about 95 min: each random-dropout
+#   `map` cell takes 20-23 min on a shared core; round 23 as three processes: the gaps 88 min, the random
+#   dropouts 55 + 20 min, so these two halves are about equal)
 set -eu
 DATA=${DATA:-prepared/bandai}; OUT=${OUT:-out/shipped_gap}
 PY=${PY:-.venv/bin/python}
 mkdir -p "$OUT"
 METHODS=linear,cubic,pca,gaussian,st_gaussian,joint_gaussian,td_pca,style_gaussian,fill,map
-JOINTS=right_arm,left_leg,right_arm+left_leg,random4
-run_part() {  # $1: part name, $2: the kinds it runs, $3: the marker settings
+run_part() {  # $1: part name, $2: the kinds it runs
     OMP_NUM_THREADS=1 $PY experiments/gap_table.py --data "$DATA" --split test --every 3 --seed 2 \
-        --checkpoint mg=mg-bandai2 --map-set mg=workers=1 --methods "$METHODS" --kinds "$2" --joints "$3" \
+        --checkpoint mg=mg-bandai2 --map-set mg=workers=1 --methods "$METHODS" --kinds "$2" \
         --out "$OUT/test_$1.json" > "$OUT/test_$1.log" 2>&1
 }
-(run_part a "paper,gap0.25,gap0.5,gap1,gap2" "$JOINTS" && run_part b "random:0.02:10" right_arm) &
-run_part c "random:0.02:10" left_leg,right_arm+left_leg,random4 &
+run_part a "paper,gap0.25,gap0.5,gap1,gap2" &
+run_part b "random:0.02:10" &
 wait
 OMP_NUM_THREADS=2 $PY experiments/practice_fills_table.py --data "$DATA" --split test --every 3 --seed 2 \
     --methods quintic,pattern,rigid --out "$OUT/practice.json" > "$OUT/practice.log" 2>&1
-$PY experiments/gap_table.py --show "$OUT/test_a.json" "$OUT/test_b.json" "$OUT/test_c.json" --merged docs/results/gap_table_shipped_test.json > /dev/null
+$PY experiments/gap_table.py --show "$OUT/test_a.json" "$OUT/test_b.json" --merged docs/results/gap_table_shipped_test.json > /dev/null
 cp "$OUT/practice.json" docs/results/practice_fills_shipped_test.json
 $PY experiments/gap_table.py --show docs/results/gap_table_shipped_test.json docs/results/practice_fills_shipped_test.json \
     --section "Gap filling with the shipped MG: every method x setting (test split, 58 windows, seed-2 masks)" \
