@@ -29,6 +29,7 @@ from out_of_content import _per_window  # noqa: E402
 
 from graphmoglow.atomic import save_json  # noqa: E402
 from graphmoglow.data import load_prepared  # noqa: E402
+from graphmoglow.features import split  # noqa: E402
 from graphmoglow.masks import protocol_mask  # noqa: E402
 from graphmoglow.reconstruction.starts import fit_baseline  # noqa: E402
 
@@ -41,19 +42,15 @@ def _dense_windows(clips: list[np.ndarray], idx: list[int]) -> np.ndarray:
                       dtype=np.float64)
 
 
-def _pose(x: np.ndarray) -> np.ndarray:
-    return x[..., :-3].reshape(x.shape[:-1] + (-1, 3))
-
-
-def _corrections(fv, val, hv, ft, r_tr, a, b, margins, ks, alphas) -> dict[str, float]:
-    """The error ratio of each corrected fill to the plain one (`fv`), by margin, K and alpha."""
-    base = _per_window(fv, val, hv).mean()
+def _corrections(fv, base, val, hv, ft, r_tr, a, b, margins, ks, alphas) -> dict[str, float]:
+    """The error ratio of each corrected fill to the plain one (`fv`, error `base` cm), by margin, K and alpha."""
     out = {}
     for margin in margins:
         lo, hi = max(0, a - margin), min(T_LEN, b + margin)
 
         def feat(x):
-            p = _pose(x)[:, lo:hi] - _pose(x)[:, lo:hi, :1]
+            pose = split(x)[0][:, lo:hi]
+            p = pose - pose[:, :, :1]
             return np.concatenate([p.reshape(len(x), -1), x[:, lo:hi, -3:].reshape(len(x), -1) * 10], axis=1)
 
         f_tr, f_v = feat(ft), feat(fv)
@@ -69,8 +66,7 @@ def _corrections(fv, val, hv, ft, r_tr, a, b, margins, ks, alphas) -> dict[str, 
             r_hat = np.einsum("nk,nkjc->njc", w, r_tr[nn].reshape(len(val), k, -1, 3)).reshape(len(val), b - a, -1, 3)
             for alpha in alphas:
                 corr = fv.copy()
-                p = corr[..., :-3].reshape(len(val), T_LEN, -1, 3)
-                p[:, a:b] += alpha * r_hat * hv[:, a:b, :, None]
+                split(corr)[0][:, a:b] += alpha * r_hat * hv[:, a:b, :, None]  # a view of corr's pose
                 out[f"m{margin}_k{k}_a{alpha}"] = float(_per_window(corr, val, hv).mean() / base)
     return out
 
@@ -103,10 +99,11 @@ def main() -> int:
         w, ft = np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
         frames = np.where(hv[0].any(axis=1))[0]
         lo, hi = int(frames.min()), int(frames.max()) + 1
-        r_tr = (_pose(w) - _pose(ft))[:, lo:hi] * hv[0, lo:hi, :, None]
-        ratios = _corrections(fv, val, hv, ft, r_tr, lo, hi, (5, 10, 20), (10, 30, 100), (0.5, 1.0))
+        r_tr = (split(w)[0] - split(ft)[0])[:, lo:hi] * hv[0, lo:hi, :, None]
+        base = float(_per_window(fv, val, hv).mean())
+        ratios = _corrections(fv, base, val, hv, ft, r_tr, lo, hi, (5, 10, 20), (10, 30, 100), (0.5, 1.0))
         best = min(ratios, key=ratios.get)
-        rows.append({"kind": kind, "joints": joints, "base_cm": float(_per_window(fv, val, hv).mean()),
+        rows.append({"kind": kind, "joints": joints, "base_cm": base,
                      "train_windows": int(len(w)), "ratios": ratios, "best": best, "best_ratio": ratios[best],
                      "s": round(time.perf_counter() - t0, 1)})
         print(cell, rows[-1]["base_cm"], best, ratios[best], rows[-1]["s"], "s", flush=True)
