@@ -16,8 +16,12 @@ with the style known (an oracle pick):
 
     OMP_NUM_THREADS=1 python experiments/style_finetune.py train _active_ out/r24/ft_active 20
     OMP_NUM_THREADS=1 python experiments/style_finetune.py train "" out/r24/ft_all 20
-    OMP_NUM_THREADS=1 python experiments/style_finetune.py eval _active_ docs/results/style_finetune_val_round24.json \
-        shipped=shipped,active=out/r24/ft_active/best.pt,all=out/r24/ft_all/best.pt --kinds gap0.5
+    OMP_NUM_THREADS=1 python experiments/style_finetune.py eval _active_ docs/results/style_finetune_val_active_round24.json \
+        shipped=shipped,active=out/r24/ft_active/best.pt,all=out/r24/ft_all/best.pt
+
+``train "" OUT MINUTES --fit-split val`` fine-tunes on the validation clips themselves: how much
+better a flow fills takes it was trained on bounds what more data of the same kind could give
+(a diagnostic; such weights are never a model).
 """
 
 from __future__ import annotations
@@ -60,8 +64,20 @@ def _keep_only() -> None:
     data_module.PreparedData.kept_clips = kept
 
 
+def _fit_on(split: str) -> None:
+    """`PreparedData.window_dataset` serving `split`'s windows where training asks for "train"."""
+    plain = data_module.PreparedData.window_dataset
+
+    def windows(self, which: str, window: int | None = None, exclude: str = ""):
+        return plain(self, split if which == "train" else which, window, exclude)
+
+    data_module.PreparedData.window_dataset = windows
+
+
 def train_style(a: argparse.Namespace) -> int:
     _keep_only()
+    if a.fit_split != "train":
+        _fit_on(a.fit_split)
     ckpt = torch.load(SHIPPED, map_location="cpu", weights_only=False)
     sets = [f"{k}={v if isinstance(v, str) else json.dumps(v)}" for k, v in ckpt["model_config"].items()
             if v is not None and k != "model"]
@@ -81,7 +97,7 @@ def eval_style(a: argparse.Namespace) -> int:
     s = data.split("val")
     names = [str(n) for n in s["clip_names"]]
     sel = np.array([a.key in names[c] for c in s["window_clip"]])
-    w = data.windows("val").astype(np.float32)[sel]
+    w = data.windows("val").astype(np.float32)[sel][:: a.every]
     variants = dict(v.split("=", 1) for v in a.variants.split(","))
     bf16 = resolve_precision("auto", "cpu") == "bf16"
     model, info = load_checkpoint(SHIPPED)
@@ -90,7 +106,7 @@ def eval_style(a: argparse.Namespace) -> int:
     metric = cfg.anchor_metric if cfg.uses_precision else None
     start_filler = baseline_from_carried(info["map_start"])
     result = {"command": " ".join(["python", *sys.argv]), "cpu": cpu_name(), "precision": "bf16" if bf16 else "fp32",
-              "split": "val", "key": a.key, "windows": int(len(w)), "variants": variants, "rows": []}
+              "split": "val", "key": a.key, "every": a.every, "windows": int(len(w)), "variants": variants, "rows": []}
     for kind in a.kinds.split(","):
         for joints in a.joints.split(","):
             hidden = protocol_mask(joints, data.skeleton, len(w), w.shape[1], model.history, kind, data.fps, 1)
@@ -119,12 +135,15 @@ def main() -> int:
     t.add_argument("key")
     t.add_argument("out")
     t.add_argument("minutes", type=float)
+    t.add_argument("--fit-split", default="train", choices=("train", "val"),
+                   help="val: fine-tune on the validation clips themselves (an in-sample diagnostic, never a model)")
     e = sub.add_parser("eval")
     e.add_argument("key")
     e.add_argument("out")
     e.add_argument("variants", help="NAME=CHECKPOINT,... (shipped = the shipped weights)")
     e.add_argument("--kinds", default="gap0.5,gap1")
     e.add_argument("--joints", default="right_arm,right_arm+left_leg,left_leg")
+    e.add_argument("--every", type=int, default=1, help="every k-th of the selected windows")
     a = ap.parse_args()
     return train_style(a) if a.what == "train" else eval_style(a)
 
