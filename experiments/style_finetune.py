@@ -102,6 +102,8 @@ def eval_style(a: argparse.Namespace) -> int:
     bf16 = resolve_precision("auto", "cpu") == "bf16"
     model, info = load_checkpoint(SHIPPED)
     shipped = {k: v.clone() for k, v in model.state_dict().items()}
+    states = {name: shipped if path == "shipped" else torch.load(path, map_location="cpu", weights_only=False)["model"]
+              for name, path in variants.items()}  # each read once, not per setting
     cfg = chosen_map_config(model, info, bf16=bf16 or None, workers=1)
     metric = cfg.anchor_metric if cfg.uses_precision else None
     start_filler = baseline_from_carried(info["map_start"])
@@ -112,8 +114,7 @@ def eval_style(a: argparse.Namespace) -> int:
             hidden = protocol_mask(joints, data.skeleton, len(w), w.shape[1], model.history, kind, data.fps, 1)
             start, prec = fill_start(start_filler, w, hidden, metric)
             row = {"kind": kind, "joints": joints, "start_cm": float(_per_window(start, w, hidden).mean())}
-            for name, path in variants.items():
-                state = shipped if path == "shipped" else torch.load(path, map_location="cpu", weights_only=False)["model"]
+            for name, state in states.items():
                 model.load_state_dict(state)
                 model.eval()
                 model.set_bf16(bf16)
