@@ -7,7 +7,8 @@ training styles (``style_gaussian``; all fitted on train), and per model `fill`
 `reconstruction.chosen.MAP_START`; where a
 model's default is 0 steps, `map` returns its start and is not rerun; where the checkpoint
 carries an out-of-content guard, `map` is guarded as ``reconstruct``'s default is, and the row
-says how many windows it set back).  Settings: the paper's protocol
+says how many windows it set back; where it carries style experts, each window is filled with the
+expert of the style the start picks, as ``reconstruct``'s default does).  Settings: the paper's protocol
 (hidden in the first H frames), gaps of 0.25 / 0.5 / 1 / 2 s centred in the window, and random
 dropouts (``random:RATE:MEANLEN``), each for the right arm, the left leg, both and 4 random
 markers (`masks.protocol_mask`).  Per cell (`metrics.reconstruction.reconstruction_scores`, the
@@ -40,6 +41,7 @@ from graphmoglow.atomic import save_json
 from graphmoglow.gapflow_io import load_model
 from graphmoglow.reconstruction.chosen import GAP_SAMPLES
 from graphmoglow.reconstruction.density import density_for
+from graphmoglow.reconstruction.experts import experts_of, picked_styles
 from graphmoglow.reconstruction.guard import guard_map_fill
 from graphmoglow.reconstruction.job import parse_map_sets
 from graphmoglow.data import load_prepared
@@ -214,6 +216,7 @@ def main() -> int:
         models[name] = (model, info)
     densities = {name: density_for(model, chosen_map_config(model, info, **density_sets(name, a.reverse, a.expert, a.map_set)))
                  for name, (model, info) in models.items()}  # loaded once, not per setting
+    style_experts = {name: experts_of(model, info) for name, (model, info) in models.items()}  # None: carries none
     methods = a.methods.split(",")
     train, names = data.clips("train"), data.clip_names("train")
     start_name, start_kwargs = parse_start(MAP_START)  # the start map's settings were chosen from
@@ -272,9 +275,14 @@ def main() -> int:
                     t0 = time.perf_counter()  # map's time includes its start and the start's precision
                     metric = cfg.anchor_metric if cfg.uses_precision else None
                     if metric not in starts:
-                        starts[metric] = fill_start(start_filler, truth, hidden, metric)
-                    start, precision = starts[metric]
-                    filled, _ = map_impute(densities[name], truth, hidden, start, cfg, start_precision=precision)
+                        starts[metric] = (*fill_start(start_filler, truth, hidden, metric), picked_styles(start_filler))
+                    start, precision, styles = starts[metric]
+                    experts = style_experts[name] if cfg.style_experts and densities[name] is model else None
+                    if experts is not None and styles is not None:  # as reconstruct's default
+                        filled = reconstruct(model, truth, hidden, "map", start=start, map_config=cfg,
+                                             start_precision=precision, experts=experts, styles=styles)
+                    else:
+                        filled, _ = map_impute(densities[name], truth, hidden, start, cfg, start_precision=precision)
                     filled, guard = guard_map_fill(model, info, cfg, hidden, filled, start)  # as reconstruct's default
                     fired = guard.get("fired")
                     add(kind, joints, "map", name, {**score(filled, truth, hidden, skel, fps), "guard_fired": fired},

@@ -9,11 +9,16 @@ reference of `map`'s out-of-content guard (`reconstruction.guard.validation_refe
 validation split).  Then the exact NLL on the validation and test splits.  Last line: JSON.
 ``--guard-only`` re-exports the shipped files onto themselves with a fresh guard reference
 (nothing else changes; no NLL); ``--start-only`` with the start refitted (or read from
---start-cache) and then a fresh guard reference (the weights unchanged; no NLL).
+--start-cache) and then a fresh guard reference (the weights unchanged; no NLL); ``--experts
+STYLE=RUN,...`` packs fine-tuned runs (RUN/best.pt of experiments/style_finetune.py) into the
+shipped file as its style experts (`reconstruction.experts`, int8 deltas from the shipped
+weights; nothing else changes), with each expert's and the shipped weights' NLL on the
+validation windows of its style.
 
     python experiments/ship_models.py --data prepared/bandai mg=out/long/mg stmg=out/long/stmg
     python experiments/ship_models.py --data prepared/bandai --guard-only mg stmg
     python experiments/ship_models.py --data prepared/bandai --start-only mg
+    python experiments/ship_models.py --data prepared/bandai --experts active=out/r24/ft_active,... mg
 """
 
 from __future__ import annotations
@@ -45,8 +50,13 @@ def main() -> None:
     ap.add_argument("--start-cache", help="npz of the fitted start: read if it exists, else written (refits take minutes)")
     ap.add_argument("--guard-only", action="store_true", help="only refresh the shipped files' guard reference")
     ap.add_argument("--start-only", action="store_true", help="only refit the shipped files' start (and guard)")
+    ap.add_argument("--experts", help="STYLE=RUN,...: only pack these runs into the shipped file as its style experts")
     a = ap.parse_args()
     data = load_prepared(a.data)
+    if a.experts:
+        for kind in a.runs:
+            print(json.dumps(_ship_experts(Path(a.models) / f"{kind}-bandai2.pt", a.experts, data)), flush=True)
+        return
     if a.guard_only:
         for kind in a.runs:
             dst = Path(a.models) / f"{kind}-bandai2.pt"
@@ -86,6 +96,34 @@ def main() -> None:
                                "ood_guard": guard}
         print(kind, json.dumps(out["models"][kind]), flush=True)
     print(json.dumps(out))
+
+
+def _ship_experts(dst: Path, spec: str, data) -> dict:
+    """Pack the runs of `spec` (STYLE=RUN,...) into `dst` as its style experts; what was packed,
+    with each style's validation NLL (nats per dimension, its own windows) under the shipped
+    weights and under the packed expert."""
+    from graphmoglow.metrics.errors import dataset_nll
+    from graphmoglow.reconstruction.experts import StyleExperts, pack_experts
+    from graphmoglow.reconstruction.starts import baseline_from_carried
+
+    model, info = load_checkpoint(dst)
+    groups = list(baseline_from_carried(info["map_start"]).groups)
+    runs = dict(item.split("=", 1) for item in spec.split(","))
+    states = {s: torch.load(Path(r) / "best.pt", map_location="cpu", weights_only=False)["model"] for s, r in runs.items()}
+    entry = pack_experts(model.state_dict(), states, groups)
+    experts = StyleExperts(model, entry)
+    val = data.split("val")
+    names = [str(n) for n in val["clip_names"]]
+    windows = data.windows("val").astype(np.float32)
+    out = {"checkpoint": str(dst), "cpu": cpu_name(), "styles": {}}
+    for style in runs:
+        rows = np.array([f"_{style}_" in names[c] for c in val["window_clip"]])
+        nll = {k: dataset_nll(flow, windows[rows], 64)["nats_per_dim"] for k, flow in
+               (("shipped", model), ("expert", experts.flow(style)))}
+        out["styles"][style] = {"run": runs[style], "val_windows": int(rows.sum()), "nll_nats_per_dim": nll}
+    written = export_weights(dst, dst, torch.bfloat16, style_experts=entry)
+    out["mb"] = round(written["bytes"] / 2**20, 2)
+    return out
 
 
 def _refresh_guard(dst: Path, data) -> dict:

@@ -172,7 +172,8 @@ def load_checkpoint(path: str | Path, map_location: Any = "cpu") -> tuple[Motion
     """(model in eval mode, info) from a checkpoint written by `graphmoglow train`.
 
     `info`: model_config, train_config, skeleton (dict), mean, std, step, best_val_nll,
-    data (meta summary), wall_s, map_settings, map_start and ood_guard (None unless shipped with them), path.
+    data (meta summary), wall_s, map_settings, map_start, ood_guard and style_experts (None unless
+    shipped with them), path.
     A damaged checkpoint, or one whose entries do not fit each other, raises `InputFileError`."""
     path = resolve_checkpoint(path)
     return loaded(read_checkpoint(path, map_location), path, map_location)
@@ -183,7 +184,8 @@ def loaded(ckpt: dict, path: Path, map_location: Any = "cpu") -> tuple[MotionFlo
     model = model_from(ckpt, path).to(placement_of(map_location))
     model.eval()
     info = {k: ckpt.get(k) for k in ("model_config", "train_config", "skeleton", "mean", "std", "step",
-                                     "best_val_nll", "data", "wall_s", "map_settings", "map_start", "ood_guard")}
+                                     "best_val_nll", "data", "wall_s", "map_settings", "map_start", "ood_guard",
+                                     "style_experts")}
     info["path"] = str(path)
     return model, info
 
@@ -196,7 +198,7 @@ def placement_of(map_location: Any) -> Any:
 def export_weights(src: str | Path, dst: str | Path, dtype: torch.dtype = torch.bfloat16,
                    inference: Optional[dict] = None, map_settings: Optional[dict] = None,
                    map_start: Optional[dict] = None, data: Optional[dict] = None,
-                   ood_guard: Optional[dict] = None) -> dict:
+                   ood_guard: Optional[dict] = None, style_experts: Optional[dict] = None) -> dict:
     """A shippable copy of a checkpoint: configs, skeleton, standardisation, step, best
     validation NLL, data summary, wall time and the weights -- no optimiser, schedule or RNG
     state.  The coupling networks' weights (LSTMs, S-GCNs, output layers: ~97 % of the
@@ -212,7 +214,9 @@ def export_weights(src: str | Path, dst: str | Path, dtype: torch.dtype = torch.
     ``{"name": baseline, "arrays": {name: array}}``, a fitted start (its `to_arrays(compact=True)`),
     kept as ``map_start`` so that ``map`` needs no training data; `data`: entries added to the
     data summary (``bone_length_cm``: the training split's bone lengths); `ood_guard`: the
-    reference of `map`'s out-of-content guard (`reconstruction.guard.guard_reference`).  What is
+    reference of `map`'s out-of-content guard (`reconstruction.guard.guard_reference`);
+    `style_experts`: fine-tuned copies of the flow per style of a style-mixture start, as int8
+    deltas from the shipped weights (`reconstruction.experts.pack_experts`).  What is
     not given is kept from `src` (so a shipped file can be re-exported onto itself with a new entry).
     Returns the written file's step, size in bytes and weights dtype."""
     ckpt = read_checkpoint(src)
@@ -244,6 +248,9 @@ def export_weights(src: str | Path, dst: str | Path, dtype: torch.dtype = torch.
     if ood_guard is not None and not (isinstance(ood_guard, dict) and isinstance(ood_guard.get("quantiles"), dict)):
         raise GraphMoGlowError("ood_guard must be {'quantiles': {q: typicality}, ...}")
     out["ood_guard"] = ood_guard if ood_guard is not None else ckpt.get("ood_guard")
+    if style_experts is not None and not (isinstance(style_experts, dict) and isinstance(style_experts.get("styles"), dict)):
+        raise GraphMoGlowError("style_experts must be {'format', 'groups', 'styles': {style: deltas}}")
+    out["style_experts"] = style_experts if style_experts is not None else ckpt.get("style_experts")
     out.update(model=weights, optimizer=None, scheduler=None, rng=None,
                weights_dtype=f"{str(dtype).replace('torch.', '')} (coupling networks), float32 (the rest)")
     save_with(Path(dst), lambda tmp: torch.save(out, tmp))

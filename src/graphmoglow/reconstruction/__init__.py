@@ -7,6 +7,7 @@ settings of `graphmoglow.masks` and the sequence files of `graphmoglow.io.sequen
 * `engine` -- `reconstruct`, the engine (arrays in, arrays out, on the model's device and in its dtype);
 * `sequential` -- the ``fill`` and ``paper`` procedures;
 * `map_config`, `map_objective`, `map_optimise` -- ``map``: its settings, its objective, its Adam loop;
+* `experts` -- style experts: ``map`` fills each take with the flow of the style its start picks;
 * `starts` -- one rule for fitting a baseline (``map``'s start, `reproduce`, the experiments);
 * `chosen` -- the values chosen on validation, one provenance line each (`chosen_settings`);
 * `baselines/` -- the non-learned fillers, one file per family, precisions returned as values;
@@ -64,6 +65,7 @@ _HOMES = {
     "baseline_from_arrays": "starts",
     "BASELINES": "baselines", "make_filler": "baselines", "FramePrecision": "baselines", "TakePrecision": "baselines",
     "ReconstructConfig": "job", "reconstruct_file": "job",
+    "StyleExperts": "experts", "pack_experts": "experts",
 }
 
 __all__ = sorted(_HOMES)

@@ -35,6 +35,8 @@ def reconstruct(
     start_precision: Any = None,
     extras: dict | None = None,
     density: Any = None,
+    experts: Any = None,
+    styles: Any = None,
 ) -> np.ndarray:
     """Fill the hidden markers of clips (N, T, D) cm; hidden (N, T, M) True = missing.
 
@@ -57,6 +59,10 @@ def reconstruct(
             and ``map`` with ``map_bf16``, whether its batches ran in bf16 (small ones run fp32).
         density: ``map`` only: the `density.MapDensity` to ascend in place of the model's own
             likelihood (`density.density_for`: a reversed-direction model, an expert).
+        experts, styles: ``map`` only: `experts.StyleExperts` and each take's style (N,) as the
+            start's mixture picked it (`experts.picked_styles`; None: component 0): a take whose
+            style has an expert and whose gaps are all interior (`experts.interior_styles`) is
+            filled with the expert, the others with `model`.  Not with `density`.
 
     Returns a copy of `clips` (float32, float64 for a float64 model) in which only the hidden
     pose entries are replaced (observed values and controls are bit-identical).
@@ -97,12 +103,16 @@ def reconstruct(
         return filled
     if procedure != "map":
         return sequential_fill(model, clips, hidden, procedure, samples, combine, seed)
-    return _map(model, clips, hidden, samples, combine, seed, start, map_config, start_precision, extras, density)
+    if experts is not None and (styles is None or density is not None):
+        raise GraphMoGlowError("style experts need each take's style (styles=) and the model's own density")
+    return _map(model, clips, hidden, samples, combine, seed, start, map_config, start_precision, extras, density,
+                experts, styles)
 
 
 def _map(model: Any, clips: np.ndarray, hidden: np.ndarray, samples: int, combine: str, seed: int,
          start: np.ndarray | None, map_config: Any, start_precision: Any, extras: dict | None = None,
-         density: Any = None) -> np.ndarray:
+         density: Any = None, experts: Any = None, styles: Any = None) -> np.ndarray:
+    from .experts import fill_by_style, interior_styles
     from .map_config import chosen_map_config
     from .map_optimise import map_impute
 
@@ -119,10 +129,20 @@ def _map(model: Any, clips: np.ndarray, hidden: np.ndarray, samples: int, combin
     observed = clips.copy()
     _poses(observed)[hidden] = 0.0  # never read: the hidden entries come from `start`
     _, _, np_dtype = placement(model)
-    filled, report = map_impute(model if density is None else density, observed, hidden, np.asarray(start, dtype=np_dtype),
-                                map_config, start_precision=start_precision)
+    start = np.asarray(start, dtype=np_dtype)
+    ran_bf16 = []
+
+    def run(flow: Any, rows: Any, precision: Any) -> np.ndarray:
+        part, report = map_impute(flow, observed[rows], hidden[rows], start[rows], map_config, start_precision=precision)
+        ran_bf16.append(report.bf16)
+        return part
+
+    if experts is not None:
+        filled = fill_by_style(run, experts, interior_styles(styles, hidden), len(clips), start_precision)
+    else:
+        filled = run(model if density is None else density, slice(None), start_precision)
     if extras is not None:
-        extras["map_bf16"] = report.bf16
+        extras["map_bf16"] = any(ran_bf16)
     out = clips.copy()
     _poses(out)[hidden] = _poses(filled)[hidden]
     return out

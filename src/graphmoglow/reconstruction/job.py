@@ -171,21 +171,35 @@ def _carried_start(cfg: ReconstructConfig, info: dict) -> dict | None:
 
 
 def _map_inputs(cfg: ReconstructConfig, map_cfg: MapConfig, clips: np.ndarray, hidden: np.ndarray, info: dict):
-    """`map`'s start and the precision its anchor reads (None, None: start from ``fill``): the
+    """`map`'s start, the precision its anchor reads (None, None: start from ``fill``) and each
+    take's style as a style-mixture start picked it (None where the start is no mixture): the
     start the checkpoint carries (default `map_start`, no `data`), else fitted on `data`."""
+    from .experts import picked_styles
     from .starts import baseline_from_carried, baseline_start, fill_start
 
     metric = map_cfg.anchor_metric if map_cfg.uses_precision else None
     carried = _carried_start(cfg, info)
     if carried:
-        return fill_start(baseline_from_carried(carried), np.where(np.isnan(clips), 0.0, clips), hidden, metric)
+        filler = baseline_from_carried(carried)
+        start, precision = fill_start(filler, np.where(np.isnan(clips), 0.0, clips), hidden, metric)
+        return start, precision, picked_styles(filler)
     if cfg.map_start != "fill":
-        return baseline_start(cfg.map_start, cfg.data, clips, hidden, precision=metric)
+        return (*baseline_start(cfg.map_start, cfg.data, clips, hidden, precision=metric), None)
     if map_cfg.uses_precision:
         raise GraphMoGlowError(f"map's {map_cfg.anchor_metric} anchor (--map-set anchor_metric={map_cfg.anchor_metric}) "
                                "needs a Gaussian --map-start and --data; with --map-start fill use "
                                "--map-set anchor_metric=euclidean")
-    return None, None
+    return None, None, None
+
+
+def _style_experts(model: Any, info: dict, map_cfg: MapConfig, styles: Any, density: Any):
+    """The checkpoint's style experts where `map` uses them: it carries some, the setting is on,
+    the start is its style mixture (`styles`) and the density is the model's own."""
+    from .experts import experts_of
+
+    if not map_cfg.style_experts or styles is None or density is not model:
+        return None
+    return experts_of(model, info)
 
 
 def _back_to_take(out: np.ndarray, clips: np.ndarray, hidden: np.ndarray, prop: Any, skeleton: Skeleton) -> np.ndarray:
@@ -246,17 +260,19 @@ def reconstruct_file(cfg: ReconstructConfig) -> Path:
     procedure = resolve_procedure(cfg, info)
     t0 = time.perf_counter()
     work, prop = _to_model_proportions(clips, hidden, take_skel, skeleton, model, info, cfg.input)
-    map_cfg = start = precision = None
+    map_cfg = start = precision = styles = None
     if procedure == "map":
         map_cfg = chosen_map_config(model, info, **parse_map_sets(cfg.map_set), bf16=numeric == "bf16", progress=True)
-        start, precision = _map_inputs(cfg, map_cfg, work, hidden, info)
+        start, precision, styles = _map_inputs(cfg, map_cfg, work, hidden, info)
     elif cfg.map_set:
         raise GraphMoGlowError(f"--map-set acts on --procedure map; this run's procedure is {procedure}")
     samples = cfg.samples if cfg.samples is not None else (GAP_SAMPLES if procedure == "gap" else FILL_SAMPLES)  # as the engine
     extras: dict = {}
     density = density_for(model, map_cfg, dev) if procedure == "map" else None
-    out = reconstruct(model, work, hidden, procedure, samples, cfg.combine, cfg.seed, start, map_cfg,
-                      precision, extras=extras, density=density)
+    experts = _style_experts(model, info, map_cfg, styles, density) if procedure == "map" else None
+    out = reconstruct(model, work, hidden, procedure, samples, cfg.combine, cfg.seed, start, map_cfg, precision,
+                      extras=extras, density=None if experts is not None else density, experts=experts,
+                      styles=styles if experts is not None else None)
     out, guard_report = guard_map_fill(model, info, map_cfg, hidden, out, start) if procedure == "map" else (out, None)
     spread = extras.get("spread")
     if spread is not None and not prop.identity:
@@ -273,6 +289,9 @@ def reconstruct_file(cfg: ReconstructConfig) -> Path:
         extra["map"]["bf16_ran"] = bool(extras.get("map_bf16", False))  # small batches run fp32
         extra["map_start_from"] = "checkpoint" if _carried_start(cfg, info) else (cfg.data or "fill")
         extra["ood_guard"] = guard_report
+        if styles is not None:  # the style the mixture start picked per take, and whose flow filled it
+            extra["map_styles"] = [s or "every clip" for s in styles][:100]
+            extra["map_style_experts"] = sorted(experts.styles) if experts is not None else []
     if cfg.foot_lock:
         from ..footlock import foot_lock
 

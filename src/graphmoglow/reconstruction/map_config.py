@@ -75,6 +75,9 @@ class MapConfig:
             `expert_weight` x the expert's; "" = none.  Like `guard`, read by the job
             (`density.density_for`), not by `map_impute`.
         expert_weight: see `expert`, in (0, 1).
+        style_experts: where the checkpoint carries style experts (`experts.py`) and `map`
+            starts from its style mixture, fill each take with the expert of the style the
+            mixture picks for it (False: the model alone).  Read by the job, not `map_impute`.
         mirror: which takes (each far-apart gap cluster a take of its own) are filled together
             with their lateral mirror image, the two fills averaged (`mirror.mirror_average`;
             twice their work): "off", "edges" (a cluster with a hidden run at the take's first
@@ -104,6 +107,7 @@ class MapConfig:
     expert: str = ""
     expert_weight: float = 0.5
     mirror: str = "off"
+    style_experts: bool = True
 
     @property
     def uses_precision(self) -> bool:
