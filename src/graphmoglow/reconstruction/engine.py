@@ -35,8 +35,7 @@ def reconstruct(
     start_precision: Any = None,
     extras: dict | None = None,
     density: Any = None,
-    experts: Any = None,
-    styles: Any = None,
+    experts: Any = None, styles: Any = None,
 ) -> np.ndarray:
     """Fill the hidden markers of clips (N, T, D) cm; hidden (N, T, M) True = missing.
 
@@ -59,10 +58,7 @@ def reconstruct(
             and ``map`` with ``map_bf16``, whether its batches ran in bf16 (small ones run fp32).
         density: ``map`` only: the `density.MapDensity` to ascend in place of the model's own
             likelihood (`density.density_for`: a reversed-direction model, an expert).
-        experts, styles: ``map`` only: `experts.StyleExperts` and each take's style (N,) as the
-            start's mixture picked it (`experts.picked_styles`; None: component 0): a take whose
-            style has an expert and whose gaps are all interior (`experts.interior_styles`) is
-            filled with the expert, the others with `model`.  Not with `density`.
+        experts, styles: ``map`` only: `experts.StyleExperts`, each take's picked style: `experts.fill_by_style`.
 
     Returns a copy of `clips` (float32, float64 for a float64 model) in which only the hidden
     pose entries are replaced (observed values and controls are bit-identical).
@@ -103,8 +99,6 @@ def reconstruct(
         return filled
     if procedure != "map":
         return sequential_fill(model, clips, hidden, procedure, samples, combine, seed)
-    if experts is not None and (styles is None or density is not None):
-        raise GraphMoGlowError("style experts need each take's style (styles=) and the model's own density")
     return _map(model, clips, hidden, samples, combine, seed, start, map_config, start_precision, extras, density,
                 experts, styles)
 
@@ -117,6 +111,8 @@ def _map(model: Any, clips: np.ndarray, hidden: np.ndarray, samples: int, combin
     from .map_optimise import map_impute
 
     map_config = map_config or chosen_map_config(model)
+    if experts is not None and (styles is None or density is not None):
+        raise GraphMoGlowError("style experts need each take's style (styles=) and the model's own density")
     if start_precision is None and map_config.uses_precision:
         how = "take" if map_config.anchor_metric == "joint" else "frame"
         raise GraphMoGlowError(

@@ -192,14 +192,25 @@ def _map_inputs(cfg: ReconstructConfig, map_cfg: MapConfig, clips: np.ndarray, h
     return None, None, None
 
 
-def _style_experts(model: Any, info: dict, map_cfg: MapConfig, styles: Any, density: Any):
-    """The checkpoint's style experts where `map` uses them: it carries some, the setting is on,
-    the start is its style mixture (`styles`) and the density is the model's own."""
+def _map_flows(model: Any, info: dict, map_cfg: MapConfig, styles: Any, dev: Any) -> tuple[Any, Any]:
+    """(the density `map` ascends, the checkpoint's style experts) -- the experts, and the model's own
+    density, where it carries some, the setting is on and the start is its style mixture (`styles`)."""
     from .experts import experts_of
 
+    density = density_for(model, map_cfg, dev)
     if not map_cfg.style_experts or styles is None or density is not model:
-        return None
-    return experts_of(model, info)
+        return density, None
+    experts = experts_of(model, info)
+    return (None, experts) if experts is not None else (density, None)
+
+
+def _styles_header(styles: Any, experts: Any) -> dict:
+    """The header's record of the style the mixture start picked per take (the first 100) and the
+    styles whose experts could fill; nothing where the start is no mixture."""
+    if styles is None:
+        return {}
+    return {"map_styles": [s or "every clip" for s in styles][:100],
+            "map_style_experts": sorted(experts.styles) if experts is not None else []}
 
 
 def _back_to_take(out: np.ndarray, clips: np.ndarray, hidden: np.ndarray, prop: Any, skeleton: Skeleton) -> np.ndarray:
@@ -268,11 +279,9 @@ def reconstruct_file(cfg: ReconstructConfig) -> Path:
         raise GraphMoGlowError(f"--map-set acts on --procedure map; this run's procedure is {procedure}")
     samples = cfg.samples if cfg.samples is not None else (GAP_SAMPLES if procedure == "gap" else FILL_SAMPLES)  # as the engine
     extras: dict = {}
-    density = density_for(model, map_cfg, dev) if procedure == "map" else None
-    experts = _style_experts(model, info, map_cfg, styles, density) if procedure == "map" else None
-    out = reconstruct(model, work, hidden, procedure, samples, cfg.combine, cfg.seed, start, map_cfg, precision,
-                      extras=extras, density=None if experts is not None else density, experts=experts,
-                      styles=styles if experts is not None else None)
+    density, experts = _map_flows(model, info, map_cfg, styles, dev) if procedure == "map" else (None, None)
+    out = reconstruct(model, work, hidden, procedure, samples, cfg.combine, cfg.seed, start, map_cfg, precision, extras,
+                      density, experts, styles if experts else None)
     out, guard_report = guard_map_fill(model, info, map_cfg, hidden, out, start) if procedure == "map" else (out, None)
     spread = extras.get("spread")
     if spread is not None and not prop.identity:
@@ -289,9 +298,7 @@ def reconstruct_file(cfg: ReconstructConfig) -> Path:
         extra["map"]["bf16_ran"] = bool(extras.get("map_bf16", False))  # small batches run fp32
         extra["map_start_from"] = "checkpoint" if _carried_start(cfg, info) else (cfg.data or "fill")
         extra["ood_guard"] = guard_report
-        if styles is not None:  # the style the mixture start picked per take, and whose flow filled it
-            extra["map_styles"] = [s or "every clip" for s in styles][:100]
-            extra["map_style_experts"] = sorted(experts.styles) if experts is not None else []
+        extra.update(_styles_header(styles, experts))
     if cfg.foot_lock:
         from ..footlock import foot_lock
 
