@@ -92,7 +92,7 @@ def test_shipped_model_loads_and_generates(name):
     start = sum(t.numel() * t.element_size() for t in raw["map_start"]["arrays"].values())
     # the weights within 10 MB; the map start (models/README.md) its joint Gaussians' float32 window
     # covariances (upper triangles: one, or the style mixture's eight) and 1 MB more, so that
-    # reconstruct needs no training data; the whole file within 64 MB
+    # reconstruct needs no training data
     means = [t for k, t in raw["map_start"]["arrays"].items() if k.endswith("window_mean")]
     covariances = sum(4 * t.numel() * (t.numel() + 1) // 2 for t in means)
     assert raw["map_start"]["name"] in ("joint_gaussian", "style_gaussian") and len(raw["data"]["bone_length_cm"]) == 20
@@ -101,7 +101,20 @@ def test_shipped_model_loads_and_generates(name):
         chosen = BASELINE_PARAMS["style_gaussian"]
         carried = {key: float(raw["map_start"]["arrays"][key]) for key in ("margin", "floor")}
         assert carried == {"margin": chosen["margin"], "floor": chosen["floor"]}
-    assert path.stat().st_size <= min(weights + start + 2**20, 64 * 2**20)
+    # style experts (models/README.md): int8 deltas, one byte per weight and a float32 scale per row, for
+    # styles of the mixture start; the whole file then within 96 MiB
+    experts, packed = raw.get("style_experts"), 0
+    if experts is not None:
+        groups = bytes(raw["map_start"]["arrays"]["groups"].numpy()).decode().split("\n")
+        assert experts["format"] == "style-experts-int8" and experts["groups"] == groups
+        assert set(experts["styles"]) <= set(groups)
+        n_weights = sum(t.numel() for t in raw["model"].values() if t.is_floating_point())
+        for deltas in experts["styles"].values():
+            assert all(d["q"].dtype == torch.int8 for d in deltas.values())
+            size = sum(d["q"].numel() + 4 * d["scale"].numel() for d in deltas.values())
+            assert size <= 1.02 * n_weights
+            packed += size
+    assert path.stat().st_size <= min(weights + start + packed + 2**20, 96 * 2**20)
     model, info = ck.load_checkpoint(name)
     assert info["map_start"] is not None and info["map_settings"]["steps"] > 0
     assert model.config.model == SHIPPED[name] and model.skeleton.name == "bandai21"
