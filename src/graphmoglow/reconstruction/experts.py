@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from ..errors import GraphMoGlowError
+from .mirror import mirrored_takes
 
 #: the `style_experts` entry's format name
 FORMAT = "style-experts-int8"
@@ -144,7 +145,7 @@ def interior_styles(styles: Sequence[str | None], hidden: np.ndarray) -> list[st
     window, seed-1 masks): inside a take the experts' `map` was 0.926-0.997 x the model's in every
     setting; at a take's edge (the paper protocol, mirror-averaged) they gained 0.5-3.9 % on the leg,
     both limbs and 4 random markers and lost 4.8 % on the right arm."""
-    edge = (hidden[:, 0] | hidden[:, -1]).any(axis=-1)
+    edge = mirrored_takes(hidden, "edges")  # the takes the mirror average calls edge takes: the same rule
     return [None if e else s for s, e in zip(styles, edge)]
 
 
