@@ -8,7 +8,8 @@ training styles (``style_gaussian``; all fitted on train), and per model `fill`
 model's default is 0 steps, `map` returns its start and is not rerun; where the checkpoint
 carries an out-of-content guard, `map` is guarded as ``reconstruct``'s default is, and the row
 says how many windows it set back; where it carries style experts, each window is filled with the
-expert of the style the start picks, as ``reconstruct``'s default does).  Settings: the paper's protocol
+expert of the style the start picks, where the gate lets it (`MapConfig.style_gate`), as
+``reconstruct``'s default does).  Settings: the paper's protocol
 (hidden in the first H frames), gaps of 0.25 / 0.5 / 1 / 2 s centred in the window, and random
 dropouts (``random:RATE:MEANLEN``), each for the right arm, the left leg, both and 4 random
 markers (`masks.protocol_mask`).  Per cell (`metrics.reconstruction.reconstruction_scores`, the
@@ -41,7 +42,7 @@ from graphmoglow.atomic import save_json
 from graphmoglow.gapflow_io import load_model
 from graphmoglow.reconstruction.chosen import GAP_SAMPLES
 from graphmoglow.reconstruction.density import density_for
-from graphmoglow.reconstruction.experts import experts_of, picked_styles
+from graphmoglow.reconstruction.experts import experts_apply, experts_of, picked_styles
 from graphmoglow.reconstruction.guard import guard_map_fill
 from graphmoglow.reconstruction.job import parse_map_sets
 from graphmoglow.data import load_prepared
@@ -133,7 +134,9 @@ def render(meta: dict) -> str:
 
 
 def merge(metas: list[dict]) -> dict:
-    """Runs on the same split and masks, one table: a cell (setting, method, model) keeps its first row."""
+    """Runs on the same split and masks, one table: a cell (setting, method, model) keeps its first
+    row; the rows in the order of the largest run (a partial rerun merged onto a full table keeps
+    its layout), which also gives the table's other fields; ``merged_commands`` lists every run's."""
     first = metas[0]
     for meta in metas[1:]:
         if (meta["split"], meta["every"], meta["seed"], meta["n_windows"]) != (first["split"], first["every"], first["seed"], first["n_windows"]):
@@ -145,7 +148,13 @@ def merge(metas: list[dict]) -> dict:
             if key not in seen:
                 seen.add(key)
                 rows.append(r)
-    return {**first, "rows": rows, "models": {k: v for meta in metas for k, v in meta["models"].items()}}
+    if len(metas) == 1:
+        return {**first, "rows": rows}
+    ref = max(metas, key=lambda m: len(m["rows"]))
+    place = {(r["kind"], r["joints"], r["method"], r["model"]): i for i, r in enumerate(ref["rows"])}
+    rows.sort(key=lambda r: place.get((r["kind"], r["joints"], r["method"], r["model"]), len(place)))
+    return {**ref, "rows": rows, "models": {k: v for meta in metas for k, v in meta["models"].items()},
+            "merged_commands": [meta.get("command") for meta in metas]}
 
 
 def density_sets(name: str, reverse: list[str], expert: list[str], map_set: list[str] = ()) -> dict:
@@ -277,16 +286,18 @@ def main() -> int:
                     if metric not in starts:
                         starts[metric] = (*fill_start(start_filler, truth, hidden, metric), picked_styles(start_filler))
                     start, precision, styles = starts[metric]
-                    experts = style_experts[name] if cfg.style_experts and densities[name] is model else None
-                    if experts is not None and styles is not None:  # as reconstruct's default
+                    experts = style_experts[name] if experts_apply(cfg, model, densities[name], styles) else None
+                    extras: dict = {}
+                    if experts is not None:  # as reconstruct's default
                         filled = reconstruct(model, truth, hidden, "map", start=start, map_config=cfg,
-                                             start_precision=precision, experts=experts, styles=styles)
+                                             start_precision=precision, experts=experts, styles=styles, extras=extras)
                     else:
                         filled, _ = map_impute(densities[name], truth, hidden, start, cfg, start_precision=precision)
                     filled, guard = guard_map_fill(model, info, cfg, hidden, filled, start)  # as reconstruct's default
                     fired = guard.get("fired")
-                    add(kind, joints, "map", name, {**score(filled, truth, hidden, skel, fps), "guard_fired": fired},
-                        time.perf_counter() - t0)
+                    by_expert = sum(s is not None for s in extras.get("map_filled_by", []))
+                    add(kind, joints, "map", name, {**score(filled, truth, hidden, skel, fps), "guard_fired": fired,
+                                                    "expert_takes": by_expert}, time.perf_counter() - t0)
             save()
     print(render(json.loads(out.read_text())))
     return 0

@@ -10,8 +10,8 @@ import torch
 
 from graphmoglow import skeleton as sk
 from graphmoglow.errors import GraphMoGlowError
-from graphmoglow.reconstruction.experts import (StyleExperts, fill_by_style, interior_styles, pack_experts,
-                                                picked_styles)
+from graphmoglow.reconstruction.experts import (StyleExperts, fill_by_style, gate_styles, interior_styles,
+                                                pack_experts, picked_styles)
 
 from gen_fixtures import tiny_model
 
@@ -92,6 +92,43 @@ def test_each_take_is_filled_by_its_styles_flow_and_the_rest_by_the_model():
         reconstruct(model, clips, hidden, "map", start=start, map_config=cfg, experts=experts)
 
 
+def test_the_gate_sends_a_take_to_its_expert_only_where_the_expert_finds_it_likelier():
+    from graphmoglow.masks import protocol_mask
+    from graphmoglow.reconstruction import MapConfig, map_impute, reconstruct
+    from graphmoglow.reconstruction.guard import typicality
+
+    model, data = tiny_model("mg")
+    experts = StyleExperts(model, pack_experts(model.state_dict(), {"a": _tuned(model, 1, 0.05),
+                                                                   "b": _tuned(model, 2, 0.05)}, ["a", "b", "c"]))
+    clips = data[:6].astype(np.float32)
+    hidden = protocol_mask("right_arm", sk.BANDAI21, 6, clips.shape[1], model.history, "gap0.25", 20.0, 0)
+    start = np.where(np.repeat(hidden, 3, axis=-1).any(-1, keepdims=True), clips.mean(axis=1, keepdims=True), clips)
+    start[..., 63:] = clips[..., 63:]
+    styles = ["a", "b", "a", None, "c", "b"]
+    tau = typicality(model, start, hidden)
+    want = np.array([typicality(experts.flow(s), start[[i]], hidden[[i]])[0] - tau[i] if s in ("a", "b") else np.nan
+                     for i, s in enumerate(styles)])
+    margin = float(np.nanmedian(want))  # some takes pass, some do not
+    gated, gain = gate_styles(experts, styles, start, hidden, margin)
+    np.testing.assert_allclose(gain, want, rtol=1e-5, atol=1e-6)
+    assert gated == [s if np.isfinite(g) and g > margin else None for s, g in zip(styles, want)]
+    assert {s for s in gated if s} and gated.count(None) > 2  # both kinds of take
+    assert gate_styles(experts, styles, start, hidden, -1e9)[0] == ["a", "b", "a", None, None, "b"]
+    # the engine: the gated takes are filled by the model, the others by their expert; it says which
+    cfg = MapConfig(steps=3, style_gate="typicality", style_gate_margin=margin)
+    extras: dict = {}
+    out = reconstruct(model, clips, hidden, "map", start=start, map_config=cfg, experts=experts, styles=styles,
+                      extras=extras)
+    assert extras["map_filled_by"] == gated
+    for i, s in enumerate(gated):
+        alone, _ = map_impute(experts.flow(s), clips[[i]], hidden[[i]], start[[i]], cfg)
+        np.testing.assert_allclose(out[i], alone[0], atol=1e-5)
+    with pytest.raises(GraphMoGlowError, match="style_gate"):
+        MapConfig(style_gate="sometimes").validate()
+    with pytest.raises(GraphMoGlowError, match="finite"):
+        MapConfig(style_gate_margin=float("nan")).validate()
+
+
 def test_picked_styles_names_the_mixtures_components():
     class Mixture:
         groups = ["a", "b"]
@@ -133,10 +170,15 @@ def test_reconstruct_fills_with_the_carried_experts_and_says_which(tmp_path):
     ship, src = _shipped_with_experts(tmp_path, {"a": lambda m: _tuned(m, 1, 0.2), "b": lambda m: _tuned(m, 2, 0.2)})
     args = ["reconstruct", "--checkpoint", str(ship), "--input", str(src), "--mask", "right_arm", "--gaps", "6:10",
             "--precision", "fp32", "--map-set", "steps=4", "--map-set", "guard=0"]
+    assert main(args + ["--out", str(tmp_path / "g.npz")]) == 0  # the chosen gate
+    gated = load_sequence(tmp_path / "g.npz").header
+    assert gated["map"]["style_gate"] == "typicality" and len(gated["map_filled_by"]) == 4
+    args += ["--map-set", "style_gate=off"]
     assert main(args + ["--out", str(tmp_path / "e.npz")]) == 0
     assert main(args + ["--map-set", "style_experts=false", "--out", str(tmp_path / "p.npz")]) == 0
     with_experts, plain = load_sequence(tmp_path / "e.npz"), load_sequence(tmp_path / "p.npz")
     assert set(with_experts.header["map_styles"]) <= {"a", "b"} and with_experts.header["map_style_experts"] == ["a", "b"]
+    assert with_experts.header["map_filled_by"] == with_experts.header["map_styles"]  # no gate: every pick fills
     assert plain.header["map_style_experts"] == []
     assert not np.allclose(with_experts.clips, plain.clips)
     # experts equal to the flow fill exactly as the flow does

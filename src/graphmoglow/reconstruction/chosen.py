@@ -30,6 +30,14 @@ MAP_SETTINGS: dict[str, dict] = {
 # take's edge) 4.9-7.5 % better in all four cells; 1-s gaps inside the take 0.9-3.2 % (under the 3 % bar): "edges"
 MAP_MIRROR = "edges"
 
+#: Which picked style experts fill (`MapConfig.style_gate`, `experts.gate_styles`), for every model whose
+#: chosen settings do not say: "typicality", only where the expert finds the take likelier than the model.
+# experiments/expert_gate.py, Bandai val, 2026-12-25 (round 26), 0.5- and 1-s gaps, 47 windows x 8 settings: at
+# margin 0 every take of the mixture's pick passed (its expert's typicality 0.000-0.010 to 0.14 median nats above
+# the model's) and no take of a wrong pick did (0.49 nats or more below): the right pick's fills unchanged, a
+# wrong pick's 1.16-1.29 x the shipped MG -> 1.000 x
+STYLE_GATE = "typicality"
+
 #: Baseline parameters (one setting for every gap).
 BASELINE_PARAMS: dict[str, dict] = {
     # experiments/choose_baselines.py, Bandai val, 2026-12-14 (round 2)

@@ -49,16 +49,17 @@ def reconstruct(
         combine: with ``samples > 1``, ``mean`` of the candidates or the ``best`` one.
         seed: seeds the latent draws; the same seed gives the same output.
         start: ``map`` only: (N, T, D) the fill to start from (default: the ``fill`` procedure).
-        map_config: ``map`` only: a `MapConfig` (None: the model kind's,
-            `map_config.chosen_map_config`; a checkpoint's own settings need its info there).
+        map_config: ``map`` only: a `MapConfig` (None: `map_config.chosen_map_config(model)`).
         start_precision: ``map`` only: what the anchor metric reads -- for "gaussian" the start's
             `baselines.FramePrecision`, for "joint" its `baselines.TakePrecision` (a Gaussian
             start's ``fill_as(clips, hidden, "frame" | "take")``; `starts.fill_start`).
         extras: a dict that ``gap`` fills with ``spread`` (N, T, M), the fill's uncertainty (cm),
-            and ``map`` with ``map_bf16``, whether its batches ran in bf16 (small ones run fp32).
+            and ``map`` with ``map_bf16``, whether its batches ran in bf16 (small ones run fp32), and
+            ``map_filled_by``, each take's expert (None: the model).
         density: ``map`` only: the `density.MapDensity` to ascend in place of the model's own
             likelihood (`density.density_for`: a reversed-direction model, an expert).
-        experts, styles: ``map`` only: `experts.StyleExperts`, each take's picked style: `experts.fill_by_style`.
+        experts, styles: ``map`` only: `experts.StyleExperts`, each take's picked style (`experts.fill_by_style`;
+            interior takes, `experts.interior_styles`, gated by ``map_config.style_gate``).
 
     Returns a copy of `clips` (float32, float64 for a float64 model) in which only the hidden
     pose entries are replaced (observed values and controls are bit-identical).
@@ -106,7 +107,7 @@ def reconstruct(
 def _map(model: Any, clips: np.ndarray, hidden: np.ndarray, samples: int, combine: str, seed: int,
          start: np.ndarray | None, map_config: Any, start_precision: Any, extras: dict | None = None,
          density: Any = None, experts: Any = None, styles: Any = None) -> np.ndarray:
-    from .experts import fill_by_style, interior_styles
+    from .experts import fill_by_style, gate_styles, interior_styles
     from .map_config import chosen_map_config
     from .map_optimise import map_impute
 
@@ -134,7 +135,12 @@ def _map(model: Any, clips: np.ndarray, hidden: np.ndarray, samples: int, combin
         return part
 
     if experts is not None:
-        filled = fill_by_style(run, experts, interior_styles(styles, hidden), len(clips), start_precision)
+        picked = interior_styles(styles, hidden)
+        if map_config.style_gate == "typicality":
+            picked, _ = gate_styles(experts, picked, start, hidden, map_config.style_gate_margin)
+        filled = fill_by_style(run, experts, picked, len(clips), start_precision)
+        if extras is not None:
+            extras["map_filled_by"] = [s if s in experts.styles else None for s in picked]
     else:
         filled = run(model if density is None else density, slice(None), start_precision)
     if extras is not None:

@@ -5,8 +5,11 @@ Where it sits: a checkpoint whose `map` start is the style mixture (``style_gaus
 style the mixture knows.  The mixture picks a component per take (component 0: no style clearly
 more likely); `fill_by_style` runs `map_optimise.map_impute` once per picked style, with that
 style's expert, and with the checkpoint's own flow for component 0, for styles without an
-expert and for takes with a gap at their first or last frame (`interior_styles`).  The job (`job.reconstruct_file`) and experiments/gap_table.py call it; `map_impute`
-knows nothing of styles.
+expert and for takes with a gap at their first or last frame (`interior_styles`).  The gate
+(`gate_styles`, `MapConfig.style_gate`) sends a take back to the model where its expert does not
+find the take's observed motion more likely than the model does: a guard against a wrong pick.
+The engine (`engine.reconstruct`, called by `job.reconstruct_file` and experiments/gap_table.py)
+applies both; `map_impute` knows nothing of styles.
 
 Storage: an expert is its difference from the checkpoint's own weights, per tensor rounded to
 int8 with one float32 scale per row (``|error| <= scale / 2 = max|row delta| / 254``, far
@@ -130,6 +133,14 @@ def experts_of(model: Any, info: Mapping[str, Any]) -> StyleExperts | None:
     return None if entry is None else StyleExperts(model, entry, str(info.get("path", "checkpoint")))
 
 
+def experts_apply(map_cfg: Any, model: Any, density: Any, styles: Sequence[str | None] | None) -> bool:
+    """Whether `map` fills with the checkpoint's style experts (where it carries some): the setting
+    is on (`MapConfig.style_experts`), the start is a style mixture (each take's `styles` known)
+    and `map` ascends the model's own density (`density` is `model`: no reversed model or
+    product of experts in its place)."""
+    return bool(map_cfg.style_experts) and styles is not None and density is model
+
+
 def picked_styles(filler: Any) -> list[str | None] | None:
     """Each take's style as the style mixture `filler` picked it in its last fill (None: component
     0, every clip's); None where `filler` is not a mixture or has not filled."""
@@ -147,6 +158,30 @@ def interior_styles(styles: Sequence[str | None], hidden: np.ndarray) -> list[st
     both limbs and 4 random markers and lost 4.8 % on the right arm."""
     edge = mirrored_takes(hidden, "edges")  # the takes the mirror average calls edge takes: the same rule
     return [None if e else s for s, e in zip(styles, edge)]
+
+
+def gate_styles(experts: StyleExperts, styles: Sequence[str | None], start: np.ndarray, hidden: np.ndarray,
+                margin: float = 0.0) -> tuple[list[str | None], np.ndarray]:
+    """`styles` with None (the model) for every take whose style's expert does not find it more
+    likely than the model does: its `guard.typicality` of the take as `start` fills it (the
+    observed frames; nats per pose coordinate) must exceed the model's by more than `margin`.  A
+    take neither can judge (NaN) goes to the model.  Also the (N,) gains (expert - model; NaN
+    for takes without an expert).  One forward pass of the model and of each expert used."""
+    from .guard import typicality
+
+    if len(styles) != len(start):
+        raise GraphMoGlowError(f"{len(styles)} picked styles for {len(start)} takes")
+    keys = [s if s in experts.styles else None for s in styles]
+    gain = np.full(len(keys), np.nan)
+    rows = np.flatnonzero([k is not None for k in keys])
+    if len(rows):
+        tau_model = typicality(experts.model, start[rows], hidden[rows])
+        for style in dict.fromkeys(keys[i] for i in rows):
+            these = np.flatnonzero([keys[i] == style for i in rows])
+            picked = rows[these]
+            gain[picked] = typicality(experts.flow(style), start[picked], hidden[picked]) - tau_model[these]
+    through = np.nan_to_num(gain, nan=-np.inf) > margin
+    return [k if ok else None for k, ok in zip(keys, through)], gain
 
 
 def fill_by_style(run: Callable[[Any, np.ndarray, Any], np.ndarray], experts: StyleExperts,

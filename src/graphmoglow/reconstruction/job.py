@@ -195,21 +195,23 @@ def _map_inputs(cfg: ReconstructConfig, map_cfg: MapConfig, clips: np.ndarray, h
 def _map_flows(model: Any, info: dict, map_cfg: MapConfig, styles: Any, dev: Any) -> tuple[Any, Any]:
     """(the density `map` ascends, the checkpoint's style experts) -- the experts, and the model's own
     density, where it carries some, the setting is on and the start is its style mixture (`styles`)."""
-    from .experts import experts_of
+    from .experts import experts_apply, experts_of
 
     density = density_for(model, map_cfg, dev)
-    if not map_cfg.style_experts or styles is None or density is not model:
+    if not experts_apply(map_cfg, model, density, styles):
         return density, None
     experts = experts_of(model, info)
     return (None, experts) if experts is not None else (density, None)
 
 
-def _styles_header(styles: Any, experts: Any) -> dict:
-    """The header's record of the style the mixture start picked per take (the first 100) and the
-    styles whose experts could fill; nothing where the start is no mixture."""
+def _styles_header(styles: Any, experts: Any, filled_by: Any = None) -> dict:
+    """The header's record of the style the mixture start picked per take, the expert that filled
+    it ("model": the checkpoint's own flow; the first 100 takes) and the styles whose experts
+    could fill; nothing where the start is no mixture."""
     if styles is None:
         return {}
     return {"map_styles": [s or "every clip" for s in styles][:100],
+            "map_filled_by": [s or "model" for s in (filled_by or [None] * len(styles))][:100],
             "map_style_experts": sorted(experts.styles) if experts is not None else []}
 
 
@@ -298,7 +300,7 @@ def reconstruct_file(cfg: ReconstructConfig) -> Path:
         extra["map"]["bf16_ran"] = bool(extras.get("map_bf16", False))  # small batches run fp32
         extra["map_start_from"] = "checkpoint" if _carried_start(cfg, info) else (cfg.data or "fill")
         extra["ood_guard"] = guard_report
-        extra.update(_styles_header(styles, experts))
+        extra.update(_styles_header(styles, experts, extras.get("map_filled_by")))
     if cfg.foot_lock:
         from ..footlock import foot_lock
 

@@ -7,18 +7,21 @@ Where it sits: read by `map_optimise.map_impute` and `map_objective`; the job
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, fields
 from typing import Any, Mapping
 
 import numpy as np
 
 from ..errors import GraphMoGlowError
-from .chosen import MAP_MIRROR, chosen_settings
+from .chosen import MAP_MIRROR, STYLE_GATE, chosen_settings
 
 DIRECTIONS = ("forward", "both")
 OBJECTIVES = ("joint", "local")
 ANCHOR_METRICS = ("euclidean", "gaussian", "joint")
 MIRRORS = ("off", "edges", "all")
+#: which of the picked style experts fill (`MapConfig.style_gate`)
+STYLE_GATES = ("off", "typicality")
 #: `MapConfig` fields that say how to run, not what was chosen (never in a checkpoint's map_settings)
 RUN_FIELDS = ("bf16", "progress", "batch_size")
 
@@ -77,7 +80,12 @@ class MapConfig:
         expert_weight: see `expert`, in (0, 1).
         style_experts: where the checkpoint carries style experts (`experts.py`) and `map`
             starts from its style mixture, fill each take with the expert of the style the
-            mixture picks for it (False: the model alone).  Read by the job, not `map_impute`.
+            mixture picks for it (False: the model alone).  Read by the engine, not `map_impute`.
+        style_gate: which picked experts fill (`experts.gate_styles`): "off" (every one) or
+            "typicality" (only where the expert finds the take's observed motion more likely than
+            the model does, by more than `style_gate_margin` nats per pose coordinate).
+            `chosen_map_config` sets it to `chosen.STYLE_GATE` where the chosen settings do not name it.
+        style_gate_margin: see `style_gate`.
         mirror: which takes (each far-apart gap cluster a take of its own) are filled together
             with their lateral mirror image, the two fills averaged (`mirror.mirror_average`;
             twice their work): "off", "edges" (a cluster with a hidden run at the take's first
@@ -108,6 +116,8 @@ class MapConfig:
     expert_weight: float = 0.5
     mirror: str = "off"
     style_experts: bool = True
+    style_gate: str = "off"
+    style_gate_margin: float = 0.0
 
     @property
     def uses_precision(self) -> bool:
@@ -135,6 +145,10 @@ class MapConfig:
             raise GraphMoGlowError(f"map expert_weight is in (0, 1), got {self.expert_weight}")
         if self.mirror not in MIRRORS:
             raise GraphMoGlowError(f"map mirror must be one of {', '.join(MIRRORS)}, got {self.mirror!r}")
+        if self.style_gate not in STYLE_GATES:
+            raise GraphMoGlowError(f"map style_gate must be one of {', '.join(STYLE_GATES)}, got {self.style_gate!r}")
+        if not math.isfinite(self.style_gate_margin):
+            raise GraphMoGlowError(f"map style_gate_margin must be finite, got {self.style_gate_margin}")
         if self.guard is not None and not 0 <= self.guard < 1:
             raise GraphMoGlowError(f"map guard is a quantile in [0, 1), got {self.guard}")
 
@@ -164,6 +178,7 @@ def chosen_map_config(model_or_kind: Any, info: Mapping[str, Any] | None = None,
     if (info or {}).get("map_settings") is not None:
         check_map_settings(settings, f"{info.get('path', 'checkpoint')}: checkpoint's map_settings")
     settings.setdefault("mirror", MAP_MIRROR)
+    settings.setdefault("style_gate", STYLE_GATE)
     return MapConfig(**{**settings, **{k: v for k, v in overrides.items() if v is not None}})
 
 
