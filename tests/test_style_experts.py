@@ -119,7 +119,7 @@ def test_the_gate_sends_a_take_to_its_expert_only_where_the_expert_finds_it_like
     extras: dict = {}
     out = reconstruct(model, clips, hidden, "map", start=start, map_config=cfg, experts=experts, styles=styles,
                       extras=extras)
-    assert extras["map_filled_by"] == gated
+    assert extras["map_filled_by"] == gated and np.array_equal(extras["map_style_gain"], gain, equal_nan=True)
     for i, s in enumerate(gated):
         alone, _ = map_impute(experts.flow(s), clips[[i]], hidden[[i]], start[[i]], cfg)
         np.testing.assert_allclose(out[i], alone[0], atol=1e-5)
@@ -173,6 +173,7 @@ def test_reconstruct_fills_with_the_carried_experts_and_says_which(tmp_path):
     assert main(args + ["--out", str(tmp_path / "g.npz")]) == 0  # the chosen gate
     gated = load_sequence(tmp_path / "g.npz").header
     assert gated["map"]["style_gate"] == "typicality" and len(gated["map_filled_by"]) == 4
+    assert [f != "model" for f in gated["map_filled_by"]] == [g is not None and g > 0 for g in gated["map_style_gain"]]
     args += ["--map-set", "style_gate=off"]
     assert main(args + ["--out", str(tmp_path / "e.npz")]) == 0
     assert main(args + ["--map-set", "style_experts=false", "--out", str(tmp_path / "p.npz")]) == 0

@@ -55,7 +55,7 @@ def reconstruct(
             start's ``fill_as(clips, hidden, "frame" | "take")``; `starts.fill_start`).
         extras: a dict that ``gap`` fills with ``spread`` (N, T, M), the fill's uncertainty (cm),
             and ``map`` with ``map_bf16``, whether its batches ran in bf16 (small ones run fp32), and
-            ``map_filled_by``, each take's expert (None: the model).
+            ``map_filled_by``, each take's expert (None: the model), ``map_style_gain`` the gate's gains.
         density: ``map`` only: the `density.MapDensity` to ascend in place of the model's own
             likelihood (`density.density_for`: a reversed-direction model, an expert).
         experts, styles: ``map`` only: `experts.StyleExperts`, each take's picked style (`experts.fill_by_style`;
@@ -135,12 +135,13 @@ def _map(model: Any, clips: np.ndarray, hidden: np.ndarray, samples: int, combin
         return part
 
     if experts is not None:
-        picked = interior_styles(styles, hidden)
+        picked, gain = interior_styles(styles, hidden), None
         if map_config.style_gate == "typicality":
-            picked, _ = gate_styles(experts, picked, start, hidden, map_config.style_gate_margin)
+            picked, gain = gate_styles(experts, picked, start, hidden, map_config.style_gate_margin)
         filled = fill_by_style(run, experts, picked, len(clips), start_precision)
         if extras is not None:
             extras["map_filled_by"] = [s if s in experts.styles else None for s in picked]
+            extras["map_style_gain"] = gain
     else:
         filled = run(model if density is None else density, slice(None), start_precision)
     if extras is not None:

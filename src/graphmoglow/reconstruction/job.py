@@ -204,15 +204,19 @@ def _map_flows(model: Any, info: dict, map_cfg: MapConfig, styles: Any, dev: Any
     return (None, experts) if experts is not None else (density, None)
 
 
-def _styles_header(styles: Any, experts: Any, filled_by: Any = None) -> dict:
+def _styles_header(styles: Any, experts: Any, filled_by: Any = None, gain: Any = None) -> dict:
     """The header's record of the style the mixture start picked per take, the expert that filled
-    it ("model": the checkpoint's own flow; the first 100 takes) and the styles whose experts
-    could fill; nothing where the start is no mixture."""
+    it ("model": the checkpoint's own flow), the gate's gain (the expert's typicality minus the
+    model's, nats per pose coordinate; None: not judged) -- the first 100 takes -- and the styles
+    whose experts could fill; nothing where the start is no mixture."""
     if styles is None:
         return {}
-    return {"map_styles": [s or "every clip" for s in styles][:100],
-            "map_filled_by": [s or "model" for s in (filled_by or [None] * len(styles))][:100],
-            "map_style_experts": sorted(experts.styles) if experts is not None else []}
+    out = {"map_styles": [s or "every clip" for s in styles][:100],
+           "map_filled_by": [s or "model" for s in (filled_by or [None] * len(styles))][:100],
+           "map_style_experts": sorted(experts.styles) if experts is not None else []}
+    if gain is not None:
+        out["map_style_gain"] = [None if not np.isfinite(g) else round(float(g), 4) for g in gain[:100]]
+    return out
 
 
 def _back_to_take(out: np.ndarray, clips: np.ndarray, hidden: np.ndarray, prop: Any, skeleton: Skeleton) -> np.ndarray:
@@ -300,7 +304,7 @@ def reconstruct_file(cfg: ReconstructConfig) -> Path:
         extra["map"]["bf16_ran"] = bool(extras.get("map_bf16", False))  # small batches run fp32
         extra["map_start_from"] = "checkpoint" if _carried_start(cfg, info) else (cfg.data or "fill")
         extra["ood_guard"] = guard_report
-        extra.update(_styles_header(styles, experts, extras.get("map_filled_by")))
+        extra.update(_styles_header(styles, experts, extras.get("map_filled_by"), extras.get("map_style_gain")))
     if cfg.foot_lock:
         from ..footlock import foot_lock
 
