@@ -163,7 +163,7 @@ def _shipped_with_experts(tmp_path, experts: dict):
     return ship, src
 
 
-def test_reconstruct_fills_with_the_carried_experts_and_says_which(tmp_path):
+def test_reconstruct_fills_with_the_carried_experts_and_says_which(tmp_path, capsys):
     from graphmoglow.cli import main
     from graphmoglow.io.sequence import load_sequence
 
@@ -175,7 +175,12 @@ def test_reconstruct_fills_with_the_carried_experts_and_says_which(tmp_path):
     assert gated["map"]["style_gate"] == "typicality" and len(gated["map_filled_by"]) == 4
     assert [f != "model" for f in gated["map_filled_by"]] == [g is not None and g > 0 for g in gated["map_style_gain"]]
     args += ["--map-set", "style_gate=off"]
+    said = capsys.readouterr().out
+    n_expert = sum(f != "model" for f in gated["map_filled_by"])
+    assert f"style experts: {n_expert} of 4 takes filled by their style's expert" in said
+    assert ("the gate" in said) == (n_expert < 4)
     assert main(args + ["--out", str(tmp_path / "e.npz")]) == 0
+    assert "style experts: 4 of 4 takes" in capsys.readouterr().out
     assert main(args + ["--map-set", "style_experts=false", "--out", str(tmp_path / "p.npz")]) == 0
     with_experts, plain = load_sequence(tmp_path / "e.npz"), load_sequence(tmp_path / "p.npz")
     assert set(with_experts.header["map_styles"]) <= {"a", "b"} and with_experts.header["map_style_experts"] == ["a", "b"]

@@ -382,6 +382,21 @@ def add_reconstruct_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="output sequence file (.npz)")
 
 
+def _styles_line(header: dict) -> str:
+    """One line on the style experts of a run: how many takes each expert filled, and how many
+    picked a style with an expert but kept the model (a gap at the take's edge, or the gate)."""
+    from collections import Counter
+
+    styles, by = header["map_styles"], header.get("map_filled_by", [])
+    used = Counter(f for f in by if f != "model")
+    kept = sum(s in header["map_style_experts"] and f == "model" for s, f in zip(styles, by))
+    first = " of the first 100" if len(by) == 100 else ""
+    return (f"style experts: {sum(used.values())}{first} of {len(by)} takes filled by their style's expert"
+            + (f" ({', '.join(f'{k} {v}' for k, v in sorted(used.items()))})" if used else "")
+            + (f"; {kept} kept the model's weights: a gap at the take's edge, or the expert found the take no "
+               "likelier than the model (the gate; --map-set style_gate=off)" if kept else ""))
+
+
 def reconstruct_command(args: argparse.Namespace) -> int:
     from ..cli import config_from_args
 
@@ -407,6 +422,8 @@ def reconstruct_command(args: argparse.Namespace) -> int:
                  + ("with its whole history" if guard.get("scored") == "history" else "in full after the first history frames")
                  if unjudged else "")
               + "): they keep map's start, the joint Gaussian's fill (--map-set guard=0: off)")
+    if seq.header.get("map_styles") and seq.header.get("map_style_experts"):
+        print(_styles_line(seq.header))
     if seq.header.get("retarget"):
         r = seq.header["retarget"]
         if r.get("kind") == "per-bone":
