@@ -29,18 +29,16 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from gap_table import JOINTS, score  # noqa: E402
+from style_experts import shipped_on  # noqa: E402
 
 from graphmoglow.atomic import save_json  # noqa: E402
-from graphmoglow.checkpoint import load_checkpoint  # noqa: E402
-from graphmoglow.data import load_prepared  # noqa: E402
 from graphmoglow.masks import protocol_mask  # noqa: E402
-from graphmoglow.precision import cpu_name, resolve_precision  # noqa: E402
+from graphmoglow.precision import cpu_name  # noqa: E402
 from graphmoglow.reconstruction import chosen_map_config, map_impute, reconstruct  # noqa: E402
 from graphmoglow.reconstruction.experts import experts_of, interior_styles, picked_styles  # noqa: E402
 from graphmoglow.reconstruction.guard import guard_map_fill, typicality  # noqa: E402
 from graphmoglow.reconstruction.starts import baseline_from_carried, fill_start  # noqa: E402
 
-SHIPPED = "models/mg-bandai2.pt"
 MARGINS = (-np.inf, -0.02, -0.01, 0.0, 0.01, 0.02, 0.05, np.inf)  # -inf: ungated (round 25); inf: no experts
 
 
@@ -115,11 +113,7 @@ def main() -> int:
     ap.add_argument("--shift", type=int, default=1, help="the wrong pick: the style this many places further")
     a = ap.parse_args()
 
-    data = load_prepared(a.data)
-    truth = data.windows(a.split)[:: a.every].astype(np.float32)
-    bf16 = resolve_precision("auto", "cpu") == "bf16"
-    model, info = load_checkpoint(SHIPPED)
-    model.set_bf16(bf16)
+    data, truth, model, info, bf16 = shipped_on(a.data, a.split, a.every)
     experts = experts_of(model, info)
     start_filler = baseline_from_carried(info["map_start"])
     groups = list(start_filler.groups)

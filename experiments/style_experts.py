@@ -61,6 +61,17 @@ def fill_by_style(model, states: dict, shipped: dict, groups: list[str], start_f
     return out, pick
 
 
+def shipped_on(data_dir: str, split: str, every: int):
+    """The prepared data, every `every`-th window of `split` (float32), the shipped MG at the precision
+    `auto` picks here, its info, and whether that is bf16."""
+    data = load_prepared(data_dir)
+    truth = data.windows(split)[::every].astype(np.float32)
+    bf16 = resolve_precision("auto", "cpu") == "bf16"
+    model, info = load_checkpoint(SHIPPED)
+    model.set_bf16(bf16)
+    return data, truth, model, info, bf16
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default="prepared/bandai")
@@ -74,11 +85,7 @@ def main() -> int:
     ap.add_argument("--shift", type=int, default=0, help="fill with the expert this many styles further (a wrong pick)")
     a = ap.parse_args()
 
-    data = load_prepared(a.data)
-    truth = data.windows(a.split)[:: a.every].astype(np.float32)
-    bf16 = resolve_precision("auto", "cpu") == "bf16"
-    model, info = load_checkpoint(SHIPPED)
-    model.set_bf16(bf16)
+    data, truth, model, info, bf16 = shipped_on(a.data, a.split, a.every)
     shipped = {k: v.clone() for k, v in model.state_dict().items()}
     start_filler = baseline_from_carried(info["map_start"])
     groups = list(start_filler.groups)
