@@ -390,8 +390,8 @@ def _styles_line(header: dict) -> str:
     styles, by = header["map_styles"], header.get("map_filled_by", [])
     used = Counter(f for f in by if f != "model")
     kept = sum(s in header["map_style_experts"] and f == "model" for s, f in zip(styles, by))
-    first = " of the first 100" if len(by) == 100 else ""
-    return (f"style experts: {sum(used.values())}{first} of {len(by)} takes filled by their style's expert"
+    takes = "the first 100" if len(by) == 100 else str(len(by))  # the header keeps the first 100
+    return (f"style experts: {sum(used.values())} of {takes} takes filled by their style's expert"
             + (f" ({', '.join(f'{k} {v}' for k, v in sorted(used.items()))})" if used else "")
             + (f"; {kept} kept the model's weights: a gap at the take's edge, or the expert found the take no "
                "likelier than the model (the gate; --map-set style_gate=off)" if kept else ""))
