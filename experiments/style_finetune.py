@@ -86,6 +86,7 @@ def train_style(a: argparse.Namespace) -> int:
              "train.batch_size=16", "train.lr_floor=1e-5", "train.warmup=50"]
     if a.key:
         sets.append(f"train.exclude={ONLY}{a.key}")
+    sets += a.set
     mc, tc = resolve_config("mg", "long", None, sets)
     result = train(mc, tc, a.data, a.out, resume=(Path(a.out) / "last.pt").exists(), progress=False)
     print(json.dumps(result))
@@ -136,6 +137,8 @@ def main() -> int:
     t.add_argument("key")
     t.add_argument("out")
     t.add_argument("minutes", type=float)
+    t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a further config setting (round 27: train.time_scale=0.2)")
     t.add_argument("--fit-split", default="train", choices=("train", "val"),
                    help="val: fine-tune on the validation clips themselves (an in-sample diagnostic, never a model)")
     e = sub.add_parser("eval")

@@ -120,3 +120,41 @@ def test_training_reversal_uses_the_true_step_into_each_window(rng):
             else:
                 np.testing.assert_allclose(control, true_inverse, atol=1e-12)
     assert seen_reversed > 10
+
+
+def test_time_scaled_windows_resample_the_clip(rng):
+    """Speed augmentation: speed 1 is the window itself; another speed interpolates the clip's
+    frames at s source frames per frame (controls times s), stays inside its clip, is lowered
+    where the clip is too short, and `augment` with time_scale 0 keeps the old batches."""
+    from types import SimpleNamespace
+
+    from graphmoglow.batches import time_scaled
+    from graphmoglow.data import WindowDataset, WindowIndex, augment
+
+    skel = S.BANDAI21
+    lengths = [60, 16, 25]
+    frames = rng.normal(size=(sum(lengths), skel.pose_dim + 3))
+    window = 16
+    ds = WindowDataset(frames, lengths, WindowIndex(lengths, window, 0.5))
+    offsets = np.concatenate([[0], np.cumsum(lengths)])
+    for i in range(len(ds)):
+        np.testing.assert_array_equal(time_scaled(ds, i, window, 1.0), ds[i])
+    c, s = ds.index[0]
+    x = time_scaled(ds, 0, window, 1.5)  # clip 0, frames 0, 1.5, 3, ...
+    src = frames[offsets[c] + s :]
+    k = np.arange(window) * 1.5
+    lo = np.floor(k).astype(int)
+    f = (k - lo)[:, None]
+    expect = src[lo] * (1 - f) + src[lo + 1] * f
+    expect[:, -3:] *= 1.5
+    np.testing.assert_allclose(x, expect, rtol=1e-6, atol=1e-6)
+    one = [i for i in range(len(ds)) if ds.index[i][0] == 1][0]  # a clip of exactly one window
+    np.testing.assert_allclose(time_scaled(ds, one, window, 1.3), ds[one], atol=1e-12)  # no room: speed 1
+    cfg = SimpleNamespace(seed=0, mirror=True, reverse=True, noise_cm=0.0)
+    idx = np.arange(len(ds))
+    plain = augment(ds, idx, 2, cfg, skel)
+    np.testing.assert_array_equal(augment(ds, idx, 2, SimpleNamespace(**vars(cfg), time_scale=0.0), skel), plain)
+    fast = augment(ds, idx, 2, SimpleNamespace(**vars(cfg), time_scale=0.3), skel)
+    assert fast.shape == plain.shape and np.isfinite(fast).all()
+    changed = [not np.array_equal(a, b) for a, b in zip(fast, plain)]
+    assert 0 < sum(changed) < len(ds)

@@ -146,6 +146,9 @@ def test_config_overrides_and_cli_errors(data, tmp_path, capsys):
     assert (mc.hidden, tc.batch_size, mc.flow_steps, tc.steps) == (10, 2, 16, 80_000)
     with pytest.raises(GraphMoGlowError, match="unknown setting"):
         resolve_config("mg", "tiny", sets=["nonsense=1"])
+    assert resolve_config("mg", "tiny", sets=["time_scale=0.2"])[1].time_scale == 0.2
+    with pytest.raises(GraphMoGlowError, match="time_scale must be in"):
+        resolve_config("mg", "tiny", sets=["time_scale=1.5"])
     bad = tmp_path / "bad.json"
     bad.write_text('{"hidden": ,}')
     with pytest.raises(GraphMoGlowError, match=r"bad.json:1"):

@@ -60,14 +60,19 @@ def augment(windows: WindowDataset, idx: np.ndarray, step: int, cfg: Any, skelet
     frame (`WindowDataset.with_frame_before`), so every control it carries is a real one."""
     out = windows.batch(idx).copy()
     always = getattr(cfg, "direction", "both") == "reversed"
-    if not (cfg.mirror or cfg.reverse or cfg.noise_cm > 0 or always):
+    speed = float(getattr(cfg, "time_scale", 0.0))
+    if not (cfg.mirror or cfg.reverse or cfg.noise_cm > 0 or always or speed > 0):
         return out
     pose_dim = skeleton.pose_dim
     for b, i in enumerate(idx):
         rng = np.random.default_rng([cfg.seed, step, int(i)])
         u = rng.random(2)
         reversing = always or (cfg.reverse and u[1] < 0.5)
-        x = windows.with_frame_before(int(i)) if reversing else out[b]
+        v = rng.random(2) if speed > 0 else (1.0, 0.0)  # drawn only when on: old runs keep their batches
+        if v[0] < 0.5:
+            x = time_scaled(windows, int(i), out.shape[1] + reversing, 1.0 + speed * (2.0 * v[1] - 1.0))
+        else:
+            x = windows.with_frame_before(int(i)) if reversing else out[b]
         if cfg.mirror and u[0] < 0.5:
             x = mirror(x, skeleton)
         if reversing:
@@ -76,6 +81,24 @@ def augment(windows: WindowDataset, idx: np.ndarray, step: int, cfg: Any, skelet
         if cfg.noise_cm > 0:
             out[b, :, :pose_dim] += rng.normal(0.0, cfg.noise_cm, size=out[b, :, :pose_dim].shape)
     return out
+
+
+def time_scaled(windows: WindowDataset, i: int, length: int, speed: float) -> np.ndarray:
+    """`length` frames of window i's clip (from one frame before the window where that frame is
+    there, for a reversal's true first step) resampled at `speed` source frames per frame: poses
+    linearly interpolated, the root's per-frame controls interpolated and multiplied by the speed
+    actually used (lowered to what the clip holds where it is too short)."""
+    need = int(np.ceil((length - 1) * speed)) + 1
+    seg = windows.span(i, need, before=length - windows.index.window)
+    if len(seg) < 2:
+        return np.repeat(seg[:1], length, axis=0)
+    speed = min(speed, (len(seg) - 1) / (length - 1))
+    t = np.arange(length) * speed
+    k = np.minimum(t.astype(np.int64), len(seg) - 2)
+    f = (t - k)[:, None]
+    x = seg[k] * (1.0 - f) + seg[k + 1] * f
+    x[:, -3:] *= speed
+    return x.astype(seg.dtype)
 
 
 def validation_windows(val: "WindowDataset", n: int, direction: str = "both") -> np.ndarray:

@@ -80,6 +80,10 @@ class TrainConfig:
         final_frac: the share of the steps trained at `final_window`.
         precision: "auto" (bf16 where the device runs it natively, else fp32), "fp32" or
             "bf16" (`graphmoglow.precision`); a checkpoint stores what actually ran.
+        time_scale: speed augmentation (0 = off): with p = 0.5 a window is resampled from its
+            clip at a speed s drawn uniformly from [1 - time_scale, 1 + time_scale] (s source
+            frames per frame; poses interpolated linearly, the root's per-frame controls times
+            s), so the flow sees each gait at nearby speeds (round 27).
         exclude: leave out of training and validation the clips whose name contains this
             text ("" = none): the out-of-content study trains without a style, then fills it.
             The normalisation statistics stay the prepared folder's.
@@ -109,6 +113,7 @@ class TrainConfig:
     final_window: int = 0
     final_frac: float = 0.25
     precision: str = "auto"
+    time_scale: float = 0.0
     exclude: str = ""
 
 
@@ -236,4 +241,6 @@ def resolve_config(model: str, preset: str, config_file: Optional[str] = None,
     if tc.final_window < 0 or (tc.final_window and tc.final_window <= mc.history) or not 0 < tc.final_frac <= 1:
         raise GraphMoGlowError(f"final_window must be 0 (off) or more than history={mc.history} frames, and "
                                f"final_frac in (0, 1]; got {tc.final_window}, {tc.final_frac}")
+    if not 0 <= tc.time_scale < 1:
+        raise GraphMoGlowError(f"time_scale must be in [0, 1) (0 = off), got {tc.time_scale}")
     return mc, tc

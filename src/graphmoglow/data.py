@@ -138,6 +138,14 @@ class WindowDataset:
             a += 1
         return self.frames[a - 1 : a + w] if a > self.offsets[c] else self.frames[a : a + w]
 
+    def span(self, i: int, length: int, before: int = 0) -> np.ndarray:
+        """`length` frames of window i's clip from `before` frames before the window's first, moved
+        earlier where the clip ends sooner (never before the clip's start): (<= length, D)."""
+        c, s = self.index[i]
+        lo, hi = self.offsets[c], self.offsets[c + 1]
+        a = max(lo, min(lo + s - before, hi - length))
+        return self.frames[a : min(hi, a + length)]
+
     def batch(self, ids: Sequence[int]) -> np.ndarray:
         """(len(ids), W, D) stacked windows."""
         return np.stack([self[int(i)] for i in ids]) if len(ids) else np.zeros((0, self.index.window, self.frames.shape[1]), self.frames.dtype)

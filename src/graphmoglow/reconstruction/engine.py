@@ -140,7 +140,7 @@ def _map(model: Any, clips: np.ndarray, hidden: np.ndarray, samples: int, combin
             picked, gain = gate_styles(experts, picked, start, hidden, map_config.style_gate_margin)
         filled = fill_by_style(run, experts, picked, len(clips), start_precision)
         if extras is not None:
-            extras["map_filled_by"] = [s if s in experts.styles else None for s in picked]
+            extras["map_filled_by"] = experts.filled_by(picked)
             extras["map_style_gain"] = gain
     else:
         filled = run(model if density is None else density, slice(None), start_precision)

@@ -112,6 +112,10 @@ class StyleExperts:
                     raise GraphMoGlowError(f"{where}: style expert {style!r} holds NaN/inf ({key})")
         self._flows: dict[str, Any] = {}
 
+    def filled_by(self, styles: Sequence[str | None]) -> list[str | None]:
+        """Each take's flow key: its style where that style has an expert, else None (the model)."""
+        return [s if s in self.styles else None for s in styles]
+
     def flow(self, style: str | None) -> Any:
         """The flow that fills takes of `style` (None or a style without an expert: the model)."""
         if style not in self.styles:
@@ -171,7 +175,7 @@ def gate_styles(experts: StyleExperts, styles: Sequence[str | None], start: np.n
 
     if len(styles) != len(start):
         raise GraphMoGlowError(f"{len(styles)} picked styles for {len(start)} takes")
-    keys = [s if s in experts.styles else None for s in styles]
+    keys = experts.filled_by(styles)
     gain = np.full(len(keys), np.nan)
     rows = np.flatnonzero([k is not None for k in keys])
     if len(rows):
@@ -190,7 +194,7 @@ def fill_by_style(run: Callable[[Any, np.ndarray, Any], np.ndarray], experts: St
     call per flow: the takes whose style has an expert with it, the others with the model."""
     if len(styles) != n:
         raise GraphMoGlowError(f"{len(styles)} picked styles for {n} takes")
-    keys = [s if s in experts.styles else None for s in styles]
+    keys = experts.filled_by(styles)
     out: np.ndarray | None = None
     for style in dict.fromkeys(keys):
         rows = np.flatnonzero([k == style for k in keys])
