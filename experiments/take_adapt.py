@@ -18,6 +18,7 @@ An adaptation that makes the truth of the gap less likely cannot make `map`'s fi
         --variants 0:0,10:1e-4,30:1e-4,30:3e-5,100:3e-5,30:1e-5,10:1e-3:actnorm,30:1e-3:actnorm,30:1e-2:actnorm,\
 10:1e-4:head,30:1e-4:head,10:1e-3:invconv --out docs/results/take_adapt_screen_val_round27.json
     OMP_NUM_THREADS=1 python experiments/take_adapt.py --kinds gap1 --variants 0:0,30:1e-4 --limit 3 --out OUT.json
+    OMP_NUM_THREADS=1 python experiments/take_adapt.py --kinds gap0.5 --variants 0:0,30:1e-3:actnorm --out OUT.json
 
 A variant is STEPS:LR[:PARAMS] (PARAMS one of `PARAM_SETS`, default all).
 
