@@ -138,9 +138,9 @@ def test_time_scaled_windows_resample_the_clip(rng):
     ds = WindowDataset(frames, lengths, WindowIndex(lengths, window, 0.5))
     offsets = np.concatenate([[0], np.cumsum(lengths)])
     for i in range(len(ds)):
-        np.testing.assert_array_equal(time_scaled(ds, i, window, 1.0), ds[i])
+        np.testing.assert_array_equal(time_scaled(ds, i, 1.0), ds[i])
     c, s = ds.index[0]
-    x = time_scaled(ds, 0, window, 1.5)  # clip 0, frames 0, 1.5, 3, ...
+    x = time_scaled(ds, 0, 1.5)  # clip 0, frames 0, 1.5, 3, ...
     src = frames[offsets[c] + s :]
     k = np.arange(window) * 1.5
     lo = np.floor(k).astype(int)
@@ -149,7 +149,7 @@ def test_time_scaled_windows_resample_the_clip(rng):
     expect[:, -3:] *= 1.5
     np.testing.assert_allclose(x, expect, rtol=1e-6, atol=1e-6)
     one = [i for i in range(len(ds)) if ds.index[i][0] == 1][0]  # a clip of exactly one window
-    np.testing.assert_allclose(time_scaled(ds, one, window, 1.3), ds[one], atol=1e-12)  # no room: speed 1
+    np.testing.assert_allclose(time_scaled(ds, one, 1.3), ds[one], atol=1e-12)  # no room: speed 1
     cfg = SimpleNamespace(seed=0, mirror=True, reverse=True, noise_cm=0.0)
     idx = np.arange(len(ds))
     plain = augment(ds, idx, 2, cfg, skel)

@@ -70,7 +70,7 @@ def augment(windows: WindowDataset, idx: np.ndarray, step: int, cfg: Any, skelet
         reversing = always or (cfg.reverse and u[1] < 0.5)
         v = rng.random(2) if speed > 0 else (1.0, 0.0)  # drawn only when on: old runs keep their batches
         if v[0] < 0.5:
-            x = time_scaled(windows, int(i), out.shape[1] + reversing, 1.0 + speed * (2.0 * v[1] - 1.0))
+            x = time_scaled(windows, int(i), 1.0 + speed * (2.0 * v[1] - 1.0), before=int(reversing))
         else:
             x = windows.with_frame_before(int(i)) if reversing else out[b]
         if cfg.mirror and u[0] < 0.5:
@@ -83,13 +83,14 @@ def augment(windows: WindowDataset, idx: np.ndarray, step: int, cfg: Any, skelet
     return out
 
 
-def time_scaled(windows: WindowDataset, i: int, length: int, speed: float) -> np.ndarray:
-    """`length` frames of window i's clip (from one frame before the window where that frame is
-    there, for a reversal's true first step) resampled at `speed` source frames per frame: poses
-    linearly interpolated, the root's per-frame controls interpolated and multiplied by the speed
-    actually used (lowered to what the clip holds where it is too short)."""
+def time_scaled(windows: WindowDataset, i: int, speed: float, before: int = 0) -> np.ndarray:
+    """Window i's W frames, and `before` frames before it (1: a reversal's true first step),
+    resampled from its clip at `speed` source frames per frame: poses linearly interpolated, the
+    root's per-frame controls interpolated and multiplied by the speed actually used (lowered to
+    what the clip holds where it is too short)."""
+    length = windows.index.window + before
     need = int(np.ceil((length - 1) * speed)) + 1
-    seg = windows.span(i, need, before=length - windows.index.window)
+    seg = windows.span(i, need, before=before)
     if len(seg) < 2:
         return np.repeat(seg[:1], length, axis=0)
     speed = min(speed, (len(seg) - 1) / (length - 1))
@@ -97,7 +98,7 @@ def time_scaled(windows: WindowDataset, i: int, length: int, speed: float) -> np
     k = np.minimum(t.astype(np.int64), len(seg) - 2)
     f = (t - k)[:, None]
     x = seg[k] * (1.0 - f) + seg[k + 1] * f
-    x[:, -3:] *= speed
+    split(x)[1][...] *= speed  # the controls (a view)
     return x.astype(seg.dtype)
 
 
